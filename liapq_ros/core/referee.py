@@ -1,0 +1,204 @@
+"""The coordinator's logic: the stopping criterion, budgets, the next start state, records.
+
+Rule for the next trial's start state (SPEC section 4), the same in both modes:
+
+* IAPQ and APQ: every trial starts in s0.
+* LIAPQ: each learner that has not solved s0 proposes its least-updated unsolved joint
+  state among those reachable from s0 through Tr under its greedy policy (ties: lowest
+  state index). The referee takes the proposal with the fewest updates; ties go to the
+  lowest robot index. Without any proposal the trial starts in s0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from .evaluation import PolicyEvaluation, TeamOptimum, evaluate_joint_policy
+from .game import GridGame
+from .protocol import NO_STATE, TrialReport
+from .relaxation import solve_relaxation
+
+HALT_SOLVED = "all_start_states_solved"
+HALT_MAX_TRIALS = "max_trials"
+HALT_MAX_ITERATIONS = "max_iterations"
+HALT_MAX_WALL_TIME = "max_wall_time"
+HALT_INTERRUPTED = "interrupted"
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Limits on a run; 0 means no limit. IAPQ has no stopping rule, so give it one."""
+
+    max_trials: int = 0
+    max_iterations: int = 0
+    max_wall_time: float = 0.0
+    evaluation_interval: int = 0     # evaluate V^pi(s0) every this many trials (0: at the end only)
+
+    def __post_init__(self):
+        for name in ("max_trials", "max_iterations", "evaluation_interval"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: must be an integer >= 0 (0 = no limit), got {getattr(self, name)}")
+        if self.max_wall_time < 0:
+            raise ValueError(f"max_wall_time: must be >= 0 seconds (0 = no limit), got {self.max_wall_time}")
+
+
+@dataclass
+class TrialRecord:
+    """One row of the per-trial CSV."""
+
+    trial: int
+    start_state: int
+    length: int
+    iterations: int
+    solved_states: tuple[int, ...]
+    start_state_solved: tuple[bool, ...]
+    v_pi_start: float = math.nan
+
+    CSV_FIELDS = ("trial", "start_state", "length", "iterations", "solved_states", "start_state_solved",
+                  "v_pi_start")
+
+    def csv_row(self) -> list[str]:
+        return [str(self.trial), str(self.start_state), str(self.length), str(self.iterations),
+                " ".join(map(str, self.solved_states)),
+                " ".join("1" if s else "0" for s in self.start_state_solved),
+                "" if math.isnan(self.v_pi_start) else repr(self.v_pi_start)]
+
+
+@dataclass(frozen=True)
+class TrialDecision:
+    halt_reason: str | None
+    next_trial: int
+    start_state: int
+
+
+@dataclass
+class RunSummary:
+    """What a run reports (``liapq train --json`` and the coordinator's summary file)."""
+
+    algorithm: str
+    seed: int
+    halted: bool
+    halt_reason: str
+    trials: int
+    iterations: int
+    v_star_start: float | None
+    v_pi_start: float
+    expected_steps_star: float | None
+    expected_steps_pi: float
+    reach_probability_pi: float
+    wall_s: float
+    num_robots: int
+    known_states: list[int] = field(default_factory=list)
+    solved_states: list[int] = field(default_factory=list)
+
+    def to_json_dict(self) -> dict:
+        out = asdict(self)
+        for key, value in out.items():
+            if isinstance(value, float) and not math.isfinite(value):
+                out[key] = None if math.isnan(value) else ("inf" if value > 0 else "-inf")
+        return out
+
+
+def choose_start_state(reports: Sequence[TrialReport], start_state: int) -> int:
+    """The next trial's start state from the learners' reports (rule in the module doc)."""
+    best, best_key = start_state, None
+    for report in reports:
+        if report.proposal == NO_STATE:
+            continue
+        key = (report.proposal_updates, report.robot)
+        if best_key is None or key < best_key:
+            best, best_key = report.proposal, key
+    return best
+
+
+class TrialReferee:
+    """Collects each trial's reports, halts by Definition 3 or a budget, records the run."""
+
+    def __init__(self, game: GridGame, algorithm: str, budget: Budget):
+        self.game = game
+        self.algorithm = algorithm
+        self.budget = budget
+        self.records: list[TrialRecord] = []
+        self.next_start = game.start_state
+        self.iterations = 0
+        self._fallback: list[np.ndarray] | None = None
+
+    def first_trial(self) -> TrialDecision:
+        return TrialDecision(None, 1, self.game.start_state)
+
+    def decide(self, reports: Sequence[TrialReport], elapsed: float) -> TrialDecision:
+        """Record trial ``reports[0].trial`` and decide what comes next."""
+        reports = sorted(reports, key=lambda r: r.robot)
+        trial = reports[0].trial
+        if len(reports) != self.game.num_robots or any(r.trial != trial for r in reports):
+            raise ValueError(f"need one report per robot for trial {trial}, got {reports}")
+        self.iterations = max(r.iterations for r in reports)
+        self.records.append(TrialRecord(
+            trial=trial, start_state=self.next_start, length=max(r.steps for r in reports),
+            iterations=self.iterations, solved_states=tuple(r.solved_states for r in reports),
+            start_state_solved=tuple(r.start_state_solved for r in reports)))
+        halt = self.halt_reason(reports, trial, elapsed)
+        if self.algorithm == "liapq":
+            self.next_start = choose_start_state(reports, self.game.start_state)
+        return TrialDecision(halt, trial + 1, self.next_start)
+
+    def halt_reason(self, reports: Sequence[TrialReport], trial: int, elapsed: float) -> str | None:
+        budget = self.budget
+        if all(r.start_state_solved for r in reports):
+            return HALT_SOLVED
+        if budget.max_trials and trial >= budget.max_trials:
+            return HALT_MAX_TRIALS
+        if budget.max_iterations and self.iterations >= budget.max_iterations:
+            return HALT_MAX_ITERATIONS
+        if budget.max_wall_time and elapsed >= budget.max_wall_time:
+            return HALT_MAX_WALL_TIME
+        return None
+
+    def wants_evaluation(self, trial: int) -> bool:
+        interval = self.budget.evaluation_interval
+        return bool(interval) and trial % interval == 0
+
+    # ----------------------------------------------------------------------------------
+    # Evaluation of the learned joint policy
+    # ----------------------------------------------------------------------------------
+    def relaxation_greedy(self) -> list[np.ndarray]:
+        if self._fallback is None:
+            self._fallback = [np.argmax(solve_relaxation(self.game, j), axis=1)
+                              for j in range(self.game.num_robots)]
+        return self._fallback
+
+    def evaluate(self, policy_tables: Sequence[Mapping[int, int]]) -> PolicyEvaluation:
+        """Exact V^pi(s0) of the joint policy of the learners' greedy tables (SPEC section 5).
+
+        In a state a learner never learned in, it plays its relaxation's greedy action.
+        """
+        game = self.game
+        fallback = self.relaxation_greedy()
+
+        def joint_policy(state: int) -> int:
+            cells = game.robot_cells(state)
+            return game.encode_action([table.get(state, int(fallback[j][cells[j]]))
+                                       for j, table in enumerate(policy_tables)])
+
+        return evaluate_joint_policy(game, joint_policy)
+
+    def record_evaluation(self, evaluation: PolicyEvaluation) -> None:
+        if self.records:
+            self.records[-1].v_pi_start = evaluation.start_value
+
+    def summary(self, seed: int, halt_reason: str, evaluation: PolicyEvaluation,
+                optimum: TeamOptimum | None, wall_s: float, reports: Sequence[TrialReport]) -> RunSummary:
+        return RunSummary(
+            algorithm=self.algorithm, seed=seed, halted=halt_reason == HALT_SOLVED, halt_reason=halt_reason,
+            trials=len(self.records), iterations=self.iterations,
+            v_star_start=None if optimum is None else optimum.start_value,
+            v_pi_start=evaluation.start_value,
+            expected_steps_star=None if optimum is None else optimum.expected_steps,
+            expected_steps_pi=evaluation.expected_steps, reach_probability_pi=evaluation.reach_probability,
+            wall_s=wall_s, num_robots=self.game.num_robots,
+            known_states=[r.known_states for r in sorted(reports, key=lambda r: r.robot)],
+            solved_states=[r.solved_states for r in sorted(reports, key=lambda r: r.robot)])
