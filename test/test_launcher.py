@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import os
+import re
 import shlex
 import signal
 import subprocess
@@ -212,7 +213,9 @@ def test_unstartable_command(tmp_path):
         ('coordinator', [str(tmp_path / 'does-not-exist')])])
     assert rc == launcher.EXIT_START_FAILED
     assert "cannot start node 'coordinator'" in err
-    assert wait_gone(read_pids(tmp_path, ['world']).values()) == []
+    match = re.search(r'started world \(pid (\d+)\)', err)
+    assert match, err
+    assert wait_gone([int(match.group(1))]) == []
 
 
 def test_environment_passed_through(tmp_path):

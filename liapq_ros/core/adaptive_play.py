@@ -8,6 +8,8 @@ distribution, with random tie-breaking and ``exploration``.
 
 from __future__ import annotations
 
+from .errors import ParameterError
+
 from collections import deque
 
 import numpy as np
@@ -44,11 +46,11 @@ class AdaptivePlay:
 
     def __init__(self, memory: int, sample_size: int, exploration: float, num_actions: int):
         if memory < 1:
-            raise ValueError(f"memory: must be an integer >= 1, got {memory}")
+            raise ParameterError("memory", f"must be an integer >= 1, got {memory}")
         if not (1 <= sample_size <= memory):
-            raise ValueError(f"sample_size: must be an integer in [1, memory={memory}], got {sample_size}")
+            raise ParameterError("sample_size", f"must be an integer in [1, memory={memory}], got {sample_size}")
         if not (0.0 <= exploration <= 1.0):
-            raise ValueError(f"exploration: must be in [0, 1], got {exploration}")
+            raise ParameterError("exploration", f"must be in [0, 1], got {exploration}")
         self.memory = memory
         self.sample_size = sample_size
         self.exploration = exploration

@@ -27,10 +27,11 @@ class RunConfig:
     world_seed: int = 0
     max_trial_steps: int = 500
     budget: Budget = Budget()
+    algorithm: str = ""          # the coordinator's; "" means the learners' (robot 0's)
 
     @property
-    def algorithm(self) -> str:
-        return self.learners[0].algorithm
+    def run_algorithm(self) -> str:
+        return self.algorithm or self.learners[0].algorithm
 
 
 @dataclass
@@ -61,7 +62,7 @@ class Engine:
             raise ValueError(f"need one learner per robot: {game.num_robots} robots, {len(config.learners)} learners")
         self.world = WorldSimulation(game, config.world_seed, config.max_trial_steps)
         self.learners = [make_learner(game, c) for c in sorted(config.learners, key=lambda c: c.robot_index)]
-        self.referee = TrialReferee(game, config.algorithm, config.budget)
+        self.referee = TrialReferee(game, config.run_algorithm, config.budget)
 
     def run_trial(self, decision: TrialDecision) -> list[TrialReport]:
         """One trial of the lock-step protocol; returns the learners' end-of-trial reports."""
@@ -95,7 +96,7 @@ class Engine:
         referee.record_evaluation(evaluation)
         if optimum is None and compute_optimum:
             optimum = optimum_if_feasible(self.config.game)
-        summary = referee.summary(self.config.learners[0].seed, halt_reason, evaluation, optimum, wall_s, reports)
+        summary = referee.summary(self.config.world_seed, halt_reason, evaluation, optimum, wall_s, reports)
         return RunResult(summary, referee, self.learners, evaluation, optimum)
 
     def policy_tables(self) -> list[dict[int, int]]:

@@ -27,6 +27,8 @@ from typing import Sequence
 
 import numpy as np
 
+from .errors import ParameterError
+
 ACTION_NAMES = ("E", "W", "N", "S")
 ACTION_DELTAS = ((1, 0), (-1, 0), (0, 1), (0, -1))
 NUM_ACTIONS = len(ACTION_NAMES)
@@ -34,12 +36,7 @@ NUM_ACTIONS = len(ACTION_NAMES)
 Cell = tuple[int, int]
 
 
-class GameConfigError(ValueError):
-    """A game parameter that is not allowed; ``parameter`` names it."""
-
-    def __init__(self, parameter: str, message: str):
-        super().__init__(f"{parameter}: {message}")
-        self.parameter = parameter
+GameConfigError = ParameterError
 
 
 def _pairs(flat: Sequence[int], parameter: str) -> tuple[Cell, ...]:

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import ParameterError
 from .adaptive_play import AdaptivePlay, OpponentHistory, greedy
 from .game import NUM_ACTIONS, GridGame
 from .protocol import NO_STATE, ActionReply, StepObservation, TrialReport
@@ -51,20 +52,20 @@ class LearnerConfig:
 
     def validate(self, num_robots: int) -> None:
         if not (0 <= self.robot_index < num_robots):
-            raise ValueError(f"robot_index: must be in [0, {num_robots - 1}] for {num_robots} robots, "
+            raise ParameterError("robot_index", f"must be in [0, {num_robots - 1}] for {num_robots} robots, "
                              f"got {self.robot_index}")
         if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"algorithm: must be one of {', '.join(ALGORITHMS)}, got {self.algorithm!r}")
+            raise ParameterError("algorithm", f"must be one of {', '.join(ALGORITHMS)}, got {self.algorithm!r}")
         if self.relaxation not in RELAXATIONS:
-            raise ValueError(f"relaxation: must be one of {', '.join(RELAXATIONS)}, got {self.relaxation!r}")
+            raise ParameterError("relaxation", f"must be one of {', '.join(RELAXATIONS)}, got {self.relaxation!r}")
         if not (self.epsilon > 0.0):
-            raise ValueError(f"epsilon: must be > 0, got {self.epsilon}")
+            raise ParameterError("epsilon", f"must be > 0, got {self.epsilon}")
         if not (0.0 < self.delta <= 1.0):
-            raise ValueError(f"delta: must be in (0, 1], got {self.delta}")
+            raise ParameterError("delta", f"must be in (0, 1], got {self.delta}")
         if not (0.0 < self.smoothing < 1.0):
-            raise ValueError(f"smoothing: must be in (0, 1), got {self.smoothing}")
+            raise ParameterError("smoothing", f"must be in (0, 1), got {self.smoothing}")
         if self.relaxation_episodes < 1:
-            raise ValueError(f"relaxation_episodes: must be >= 1, got {self.relaxation_episodes}")
+            raise ParameterError("relaxation_episodes", f"must be >= 1, got {self.relaxation_episodes}")
 
 
 class StateRecord:

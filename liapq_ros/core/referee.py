@@ -11,6 +11,8 @@ Rule for the next trial's start state (SPEC section 4), the same in both modes:
 
 from __future__ import annotations
 
+from .errors import ParameterError
+
 import math
 from dataclasses import asdict, dataclass, field
 from typing import Mapping, Sequence
@@ -41,9 +43,9 @@ class Budget:
     def __post_init__(self):
         for name in ("max_trials", "max_iterations", "evaluation_interval"):
             if getattr(self, name) < 0:
-                raise ValueError(f"{name}: must be an integer >= 0 (0 = no limit), got {getattr(self, name)}")
+                raise ParameterError(name, f"must be an integer >= 0 (0 = no limit), got {getattr(self, name)}")
         if self.max_wall_time < 0:
-            raise ValueError(f"max_wall_time: must be >= 0 seconds (0 = no limit), got {self.max_wall_time}")
+            raise ParameterError("max_wall_time", f"must be >= 0 seconds (0 = no limit), got {self.max_wall_time}")
 
 
 @dataclass
@@ -142,8 +144,8 @@ class TrialReferee:
             iterations=self.iterations, solved_states=tuple(r.solved_states for r in reports),
             start_state_solved=tuple(r.start_state_solved for r in reports)))
         halt = self.halt_reason(reports, trial, elapsed)
-        if self.algorithm == "liapq":
-            self.next_start = choose_start_state(reports, self.game.start_state)
+        # Unlabeled learners propose nothing, so their trials all start in s0.
+        self.next_start = choose_start_state(reports, self.game.start_state)
         return TrialDecision(halt, trial + 1, self.next_start)
 
     def halt_reason(self, reports: Sequence[TrialReport], trial: int, elapsed: float) -> str | None:

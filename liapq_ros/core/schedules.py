@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from .errors import ParameterError
+
 from dataclasses import dataclass
 
 
@@ -18,9 +20,9 @@ class SearchThenConverge:
 
     def __post_init__(self):
         if not (0.0 < self.initial <= 1.0):
-            raise ValueError(f"learning_rate: must be in (0, 1], got {self.initial}")
+            raise ParameterError("learning_rate", f"must be in (0, 1], got {self.initial}")
         if not (self.decay > 0.0):
-            raise ValueError(f"learning_rate_decay: must be > 0, got {self.decay}")
+            raise ParameterError("learning_rate_decay", f"must be > 0, got {self.decay}")
 
     def __call__(self, updates: int) -> float:
         return self.initial * self.decay / (self.decay + updates)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from .errors import ParameterError
+
 from typing import Sequence
 
 import numpy as np
@@ -20,7 +22,7 @@ class WorldSimulation:
 
     def __init__(self, game: GridGame, seed: int, max_trial_steps: int):
         if max_trial_steps < 1:
-            raise ValueError(f"max_trial_steps: must be >= 1, got {max_trial_steps}")
+            raise ParameterError("max_trial_steps", f"must be >= 1, got {max_trial_steps}")
         self.game = game
         self.max_trial_steps = max_trial_steps
         self.rng = np.random.default_rng([seed, 0])

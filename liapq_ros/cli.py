@@ -1,0 +1,182 @@
+"""The ``liapq`` command: the in-process engine and the ROS graph from one set of parameter files.
+
+    liapq optimum   [--params-file F ...] [--set NAME=VALUE ...] [--json]
+    liapq train     [--params-file F ...] [--set NAME=VALUE ...] [--max-trials N] [--out DIR] [--json]
+    liapq launch    [--params-file F ...] [--set NAME=VALUE ...] [--json]
+    liapq reproduce [--figure 2|3|all] [--seeds N] [--jobs N] [--out DIR] [--quick]
+
+A user mistake (bad parameter or file) prints one line naming it and exits with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from typing import Sequence
+
+from .core.errors import ParameterError
+
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, status 2, as argparse does, with the program name
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _add_parameter_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--params-file", action="append", default=[], metavar="FILE",
+                        help="ROS 2 parameter YAML file (repeatable; later files win). "
+                             "Default: the package's default scenario")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="override a parameter for every node, like a /** entry (repeatable)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="liapq", description="Labeled Initialized Adaptive Play Q-learning (Burkov & "
+                                               "Chaib-draa, AAMAS 2007) on a grid stochastic game.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    optimum = sub.add_parser("optimum", help="V*(s0) and expected steps of the team optimum")
+    _add_parameter_options(optimum)
+    train = sub.add_parser("train", help="train in-process until the halt")
+    _add_parameter_options(train)
+    train.add_argument("--max-trials", type=int, metavar="N", help="trial budget (overrides max_trials)")
+    train.add_argument("--out", metavar="DIR", help="write trials.csv, summary.json and the learned tables")
+    launch = sub.add_parser("launch", help="run the ROS graph (world, learners, coordinator) until the halt")
+    _add_parameter_options(launch)
+    launch.add_argument("--out", metavar="DIR", help="result directory (default: a new temporary one)")
+    reproduce = sub.add_parser("reproduce", help="reproduce the paper's Figures 2 and 3 with a report")
+    reproduce.add_argument("--figure", choices=("2", "3", "all"), default="all")
+    reproduce.add_argument("--seeds", type=int, default=10, metavar="N")
+    reproduce.add_argument("--jobs", type=int, default=0, metavar="N", help="processes (0: one per core)")
+    reproduce.add_argument("--out", metavar="DIR", default="docs")
+    reproduce.add_argument("--quick", action="store_true", help="fewer seeds and smaller budgets")
+    return parser
+
+
+def _overrides(args) -> list[tuple[str, object]]:
+    from .core.parameters import parse_set_option
+
+    return [parse_set_option(text) for text in args.set]
+
+
+def _load_scenario(args, extra: Sequence[tuple[str, object]] = ()):
+    from .core.scenario import scenario_from_files
+
+    return scenario_from_files(args.params_file or None, [*_overrides(args), *extra])
+
+
+def cmd_optimum(args) -> int:
+    from .core.evaluation import solve_team_optimum
+
+    scenario = _load_scenario(args)
+    game = scenario.run.game
+    try:
+        optimum = solve_team_optimum(game)
+    except ValueError as exc:
+        raise ParameterError("width/height/starts", str(exc)) from None
+    result = {"v_star_start": optimum.start_value, "expected_steps_star": optimum.expected_steps,
+              "discount": game.discount, "success_probability": game.success_probability,
+              "num_robots": game.num_robots, "joint_states": game.num_joint_states,
+              "value_iterations": optimum.iterations}
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"V*(s0) = {optimum.start_value:.5f}   expected steps = {optimum.expected_steps:.3f}   "
+              f"({game.num_robots} robots, {game.width} x {game.height}, p = {game.success_probability}, "
+              f"gamma = {game.discount})")
+    return 0
+
+
+class _Progress:
+    """A one-line progress display on a terminal (stderr), refreshed a few times a second."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.last = 0.0
+        self.start = time.monotonic()
+
+    def __call__(self, referee, reports) -> None:
+        now = time.monotonic()
+        if not self.enabled or now - self.last < 0.25:
+            return
+        self.last = now
+        solved = "/".join(str(r.solved_states) for r in reports)
+        flags = "".join("S" if r.start_state_solved else "." for r in reports)
+        sys.stderr.write(f"\rtrial {len(referee.records):>8}  iterations {referee.iterations:>10}  "
+                         f"solved {solved:>12}  s0 {flags}  {now - self.start:7.1f} s ")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def cmd_train(args) -> int:
+    from .core.engine import Engine
+    from .core.results import learner_table_path, write_run_outputs
+    from .core.tables import save_learner
+
+    extra = [("max_trials", args.max_trials)] if args.max_trials is not None else []
+    scenario = _load_scenario(args, extra)
+    engine = Engine(scenario.run)
+    progress = _Progress(enabled=sys.stderr.isatty() and not args.json)
+    result = engine.run(progress=progress)
+    progress.close()
+    summary = result.summary
+    if args.out:
+        write_run_outputs(args.out, summary, result.referee.records)
+        for learner in result.learners:
+            save_learner(learner, learner_table_path(args.out, learner.robot))
+    if args.json:
+        print(json.dumps(summary.to_json_dict()))
+    else:
+        print(format_summary(summary.to_json_dict()))
+    return 130 if summary.halt_reason == "interrupted" else 0
+
+
+def format_summary(s: dict) -> str:
+    def num(x, digits=5):
+        return "n/a" if x is None else (f"{x:.{digits}f}" if isinstance(x, float) and math.isfinite(x) else str(x))
+
+    lines = [f"algorithm {s['algorithm']}  seed {s['seed']}  halted {s['halted']} ({s['halt_reason']})",
+             f"trials {s['trials']}  iterations {s['iterations']}  wall {s['wall_s']:.1f} s",
+             f"V*(s0) {num(s['v_star_start'])}  V^pi(s0) {num(s['v_pi_start'])}  "
+             f"P(reach terminal) {num(s['reach_probability_pi'], 6)}",
+             f"expected steps: optimum {num(s['expected_steps_star'], 3)}  learned {num(s['expected_steps_pi'], 3)}",
+             f"solved states per robot {s['solved_states']}  known states per robot {s['known_states']}"]
+    return "\n".join(lines)
+
+
+def cmd_launch(args) -> int:
+    from .bringup import launch_graph
+
+    return launch_graph(args)
+
+
+def cmd_reproduce(args) -> int:
+    from .reproduce import reproduce
+
+    return reproduce(args)
+
+
+COMMANDS = {"optimum": cmd_optimum, "train": cmd_train, "launch": cmd_launch, "reproduce": cmd_reproduce}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except ParameterError as exc:
+        print(f"liapq {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,371 @@
+"""Parameters: one schema for the ROS nodes and the ``liapq`` command, and the reading of
+ROS 2 parameter YAML files without ROS.
+
+A parameter file has one section per node name pattern, each with ``ros__parameters``::
+
+    /**:                      # every node
+      ros__parameters:
+        width: 8
+    /robot_0/learner:         # robot 0's learner (namespace robot_0, node learner)
+      ros__parameters:
+        seed: 7
+
+Patterns follow rcl: ``*`` matches one name token, ``**`` any number of them. Sections
+apply in file order and files in the order given, so later ones win; ``--set NAME=VALUE``
+applies after every file, like a ``/**`` entry.
+
+The node names of the graph are ``/world``, ``/coordinator`` and ``/robot_<j>/learner``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+from .errors import ParameterError
+from .game import GridGame
+from .learner import ALGORITHMS, RELAXATIONS, LearnerConfig
+from .referee import Budget
+
+WORLD, LEARNER, COORDINATOR = "world", "learner", "coordinator"
+ALL_ROLES = (WORLD, LEARNER, COORDINATOR)
+WORLD_NODE = "/world"
+COORDINATOR_NODE = "/coordinator"
+
+
+def learner_node(robot: int) -> str:
+    """Fully qualified name of robot ``robot``'s learner node."""
+    return f"/robot_{robot}/learner"
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One parameter: its type, default, meaning, allowed values and which nodes read it."""
+
+    name: str
+    type: str                       # "int", "double", "string", "int_array", "bool"
+    default: Any
+    description: str
+    roles: tuple[str, ...]
+    minimum: float | None = None
+    maximum: float | None = None
+    choices: tuple[str, ...] = ()
+    read_only: bool = False
+    reconstructed: bool = False     # a value the paper's text lost (SPEC, top)
+    open_minimum: bool = False      # the minimum itself is not allowed
+    open_maximum: bool = False      # the maximum itself is not allowed
+
+    def allowed(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(self.choices)
+        kind = {"int": "an integer", "double": "a number", "string": "a string", "bool": "true or false",
+                "int_array": "a list of integers"}[self.type]
+        lo = "(" if self.open_minimum else "["
+        hi = ")" if self.open_maximum else "]"
+        if self.minimum is not None and self.maximum is not None:
+            return f"{kind} in {lo}{_fmt(self.minimum)}, {_fmt(self.maximum)}{hi}"
+        if self.minimum is not None:
+            return f"{kind} {'>' if self.open_minimum else '>='} {_fmt(self.minimum)}"
+        if self.maximum is not None:
+            return f"{kind} {'<' if self.open_maximum else '<='} {_fmt(self.maximum)}"
+        return kind
+
+    def coerce(self, value: Any) -> Any:
+        """The value as this parameter's type, or :class:`ParameterError` naming it."""
+        bad = ParameterError(self.name, f"must be {self.allowed()}, got {value!r}")
+        if self.type == "bool":
+            if not isinstance(value, bool):
+                raise bad
+            return value
+        if self.type == "int":
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise bad
+            self._check_range(value, bad)
+            return int(value)
+        if self.type == "double":
+            # An integer given for a number is the number a user meant (2 -> 2.0).
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise bad
+            value = float(value)
+            if not math.isfinite(value):
+                raise bad
+            self._check_range(value, bad)
+            return value
+        if self.type == "string":
+            if not isinstance(value, str):
+                raise bad
+            if self.choices and value not in self.choices:
+                raise bad
+            return value
+        if self.type == "int_array":
+            if not isinstance(value, (list, tuple)) or any(isinstance(v, bool) or not isinstance(v, int)
+                                                           for v in value):
+                raise bad
+            return [int(v) for v in value]
+        raise AssertionError(self.type)
+
+    def _check_range(self, value: float, error: ParameterError) -> None:
+        if self.minimum is not None and (value < self.minimum or (self.open_minimum and value == self.minimum)):
+            raise error
+        if self.maximum is not None and (value > self.maximum or (self.open_maximum and value == self.maximum)):
+            raise error
+
+
+def _fmt(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() else repr(float(x))
+
+
+_G = (WORLD, LEARNER, COORDINATOR)
+SCHEMA: tuple[ParameterSpec, ...] = (
+    # --- the game (shared by every node, read-only) ---
+    ParameterSpec("width", "int", 8, "Grid width in cells", _G, 1, 64, read_only=True),
+    ParameterSpec("height", "int", 8, "Grid height in cells", _G, 1, 64, read_only=True),
+    ParameterSpec("obstacles", "int_array", [], "Obstacle cells, flat x0, y0, x1, y1, ...", _G, read_only=True),
+    ParameterSpec("starts", "int_array", [0, 0, 7, 0], "Start cell of every robot, flat x0, y0, x1, y1, ...",
+                  _G, read_only=True),
+    ParameterSpec("goals", "int_array", [7, 4, 0, 4], "Goal cell of every robot, flat x0, y0, x1, y1, ...",
+                  _G, read_only=True),
+    ParameterSpec("success_probability", "double", 0.99, "p: probability that a robot's move succeeds",
+                  _G, 0.0, 1.0, read_only=True, open_minimum=True),
+    ParameterSpec("step_reward", "double", -0.04, "Reward of every action that does not collide",
+                  _G, None, 0.0, read_only=True, reconstructed=True),
+    ParameterSpec("collision_reward", "double", -0.3, "Reward of each robot in a collision",
+                  _G, None, 0.0, read_only=True, reconstructed=True),
+    ParameterSpec("discount", "double", 0.9, "gamma, the discount factor", _G, 0.0, 1.0, read_only=True,
+                  reconstructed=True, open_minimum=True, open_maximum=True),
+    ParameterSpec("max_trial_steps", "int", 500, "A trial ends after this many steps at the latest",
+                  _G, 1, 1_000_000, read_only=True),
+    ParameterSpec("seed", "int", 0, "Seed of the run; each node draws its own stream from it",
+                  _G, 0, 2**62),
+    ParameterSpec("algorithm", "string", "liapq", "Learning algorithm", (LEARNER, COORDINATOR),
+                  choices=ALGORITHMS),
+    # --- a learner ---
+    ParameterSpec("robot_index", "int", -1, "The robot this learner controls (-1: from the namespace "
+                  "robot_<index>)", (LEARNER,), -1, 63, read_only=True),
+    ParameterSpec("epsilon", "double", 0.1, "Labeling error eps of Definition 1", (LEARNER,), 0.0, 10.0,
+                  reconstructed=True, open_minimum=True),
+    ParameterSpec("delta", "double", 0.15, "Tr threshold on the others' joint-action probability",
+                  (LEARNER,), 0.0, 1.0, open_minimum=True),
+    ParameterSpec("smoothing", "double", 0.1, "mu, smoothing factor of the Pr(Z) moving average",
+                  (LEARNER,), 0.0, 1.0, reconstructed=True, open_minimum=True, open_maximum=True),
+    ParameterSpec("learning_rate", "double", 0.5, "alpha0 of the search-then-converge schedule",
+                  (LEARNER,), 0.0, 1.0, open_minimum=True),
+    ParameterSpec("learning_rate_decay", "double", 2.0, "tau of the search-then-converge schedule",
+                  (LEARNER,), 0.0, 1e12, reconstructed=True, open_minimum=True),
+    ParameterSpec("exploration", "double", 0.1, "Probability of a uniformly random action",
+                  (LEARNER,), 0.0, 1.0),
+    ParameterSpec("memory", "int", 10, "Length of the history H_j(s) of the others' joint actions",
+                  (LEARNER,), 1, 100_000),
+    ParameterSpec("sample_size", "int", 5, "Entries of H_j(s) sampled to estimate the others' strategy",
+                  (LEARNER,), 1, 100_000),
+    ParameterSpec("relaxation", "string", "value_iteration", "How Q*_j of the single-agent relaxation is "
+                  "found: value_iteration (known model) or q_learning (unknown model)", (LEARNER,),
+                  choices=RELAXATIONS),
+    ParameterSpec("relaxation_episodes", "int", 2000, "Episodes of relaxation Q-learning",
+                  (LEARNER,), 1, 10_000_000),
+    # --- the coordinator ---
+    ParameterSpec("max_trials", "int", 0, "Halt after this many trials (0: no limit)", (COORDINATOR,),
+                  0, 2**62),
+    ParameterSpec("max_iterations", "int", 0, "Halt after this many learning iterations (0: no limit)",
+                  (COORDINATOR,), 0, 2**62),
+    ParameterSpec("max_wall_time", "double", 0.0, "Halt after this many seconds (0: no limit)",
+                  (COORDINATOR,), 0.0, 1e9),
+    ParameterSpec("evaluation_interval", "int", 0, "Evaluate V^pi(s0) every this many trials (0: at halt only)",
+                  (COORDINATOR,), 0, 2**62),
+    ParameterSpec("output_dir", "string", "", "Where results are written ('' : nowhere)",
+                  (LEARNER, COORDINATOR)),
+)
+
+SPECS: dict[str, ParameterSpec] = {spec.name: spec for spec in SCHEMA}
+
+
+def specs_for(role: str) -> list[ParameterSpec]:
+    return [spec for spec in SCHEMA if role in spec.roles]
+
+
+# --------------------------------------------------------------------------------------
+# Parameter files
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ParameterSection:
+    """One ``<node pattern>: ros__parameters:`` section of a file."""
+
+    pattern: str
+    values: dict[str, Any]
+    source: str
+
+
+def load_parameter_file(path: str | Path) -> list[ParameterSection]:
+    """Read a ROS 2 parameter YAML file; :class:`ParameterError` names the file on any problem."""
+    import yaml
+
+    path = Path(path)
+    label = f"params file {path}"
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ParameterError(label, "no such file") from None
+    except OSError as exc:
+        raise ParameterError(label, f"cannot be read ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ParameterError(label, f"is not valid YAML{where}") from None
+    if data is None:
+        return []
+    return parse_parameter_sections(data, str(path))
+
+
+def parse_parameter_sections(data: Any, source: str) -> list[ParameterSection]:
+    label = f"params file {source}"
+    if not isinstance(data, Mapping):
+        raise ParameterError(label, "must map node names to 'ros__parameters:' sections")
+    sections = []
+    for node, body in data.items():
+        if not isinstance(node, str):
+            raise ParameterError(label, f"node name {node!r} is not a string")
+        sections.extend(_sections_of(node, body, label, source))
+    return sections
+
+
+def _sections_of(node: str, body: Any, label: str, source: str) -> list[ParameterSection]:
+    if not isinstance(body, Mapping):
+        raise ParameterError(label, f"section {node!r} must contain 'ros__parameters:'")
+    if "ros__parameters" in body:
+        params = body["ros__parameters"]
+        if params is None:
+            params = {}
+        if not isinstance(params, Mapping):
+            raise ParameterError(label, f"'{node}: ros__parameters' must be a mapping of parameter names")
+        others = [k for k in body if k != "ros__parameters"]
+        if others:
+            raise ParameterError(label, f"section {node!r} has {others[0]!r} beside 'ros__parameters'")
+        return [ParameterSection(_normalize(node), _flatten(params), source)]
+    # Nested form: a namespace key holding node keys (rcl accepts it too).
+    sections = []
+    for child, child_body in body.items():
+        if not isinstance(child, str):
+            raise ParameterError(label, f"node name {child!r} is not a string")
+        sections.extend(_sections_of(f"{node.rstrip('/')}/{child.lstrip('/')}", child_body, label, source))
+    return sections
+
+
+def _normalize(pattern: str) -> str:
+    return pattern if pattern.startswith("/") else "/" + pattern
+
+
+def _flatten(params: Mapping, prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for key, value in params.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            out.update(_flatten(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def node_pattern_matches(pattern: str, node_name: str) -> bool:
+    """rcl's node-name matching: ``*`` is one token, ``**`` any number of tokens."""
+    regex = ""
+    for token in pattern.strip("/").split("/"):
+        if token == "**":
+            regex += r"(/[^/]+)*"
+        else:
+            regex += "/" + re.escape(token).replace(r"\*", "[^/]*")
+    return re.fullmatch(regex or "/", node_name) is not None
+
+
+def parse_set_option(text: str) -> tuple[str, Any]:
+    """``NAME=VALUE`` with VALUE read as YAML (``3``, ``0.5``, ``[1, 2]``, ``liapq``)."""
+    import yaml
+
+    if "=" not in text:
+        raise ParameterError("--set", f"expects NAME=VALUE, got {text!r}")
+    name, raw = text.split("=", 1)
+    name = name.strip()
+    if not name:
+        raise ParameterError("--set", f"expects NAME=VALUE, got {text!r}")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        raise ParameterError(name, f"value {raw!r} given with --set is not valid YAML") from None
+    return name, value
+
+
+def collect_overrides(sections: Sequence[ParameterSection], node_name: str,
+                      extra: Iterable[tuple[str, Any]] = ()) -> dict[str, Any]:
+    """The raw parameter values that apply to ``node_name``, later sections winning."""
+    values: dict[str, Any] = {}
+    for section in sections:
+        if node_pattern_matches(section.pattern, node_name):
+            values.update(section.values)
+    values.update(dict(extra))
+    return values
+
+
+def resolve_node_parameters(role: str, raw: Mapping[str, Any]) -> dict[str, Any]:
+    """Typed values of every parameter of ``role``: defaults, then ``raw``.
+
+    Unknown names (read by no node of this package) are refused; names that another node
+    reads are ignored here, as ROS ignores overrides a node does not declare.
+    """
+    for name in raw:
+        if name not in SPECS:
+            known = ", ".join(sorted(SPECS))
+            raise ParameterError(name, f"is not a parameter of liapq_ros (known: {known})")
+    values = {}
+    for spec in specs_for(role):
+        values[spec.name] = spec.coerce(raw[spec.name]) if spec.name in raw else spec.default
+    return values
+
+
+# --------------------------------------------------------------------------------------
+# From parameter values to the core's objects
+# --------------------------------------------------------------------------------------
+def game_from_parameters(values: Mapping[str, Any]) -> GridGame:
+    return GridGame.from_flat(
+        width=values["width"], height=values["height"], starts=values["starts"], goals=values["goals"],
+        obstacles=values["obstacles"], success_probability=values["success_probability"],
+        step_reward=values["step_reward"], collision_reward=values["collision_reward"],
+        discount=values["discount"])
+
+
+def learner_config_from_parameters(values: Mapping[str, Any], robot_index: int) -> LearnerConfig:
+    if values["sample_size"] > values["memory"]:
+        raise ParameterError("sample_size", f"must be at most memory={values['memory']}, got {values['sample_size']}")
+    return LearnerConfig(
+        robot_index=robot_index, algorithm=values["algorithm"], epsilon=values["epsilon"],
+        delta=values["delta"], smoothing=values["smoothing"], learning_rate=values["learning_rate"],
+        learning_rate_decay=values["learning_rate_decay"], exploration=values["exploration"],
+        memory=values["memory"], sample_size=values["sample_size"], relaxation=values["relaxation"],
+        relaxation_episodes=values["relaxation_episodes"], seed=values["seed"])
+
+
+def budget_from_parameters(values: Mapping[str, Any]) -> Budget:
+    return Budget(max_trials=values["max_trials"], max_iterations=values["max_iterations"],
+                  max_wall_time=values["max_wall_time"], evaluation_interval=values["evaluation_interval"])
+
+
+def robot_index_of(values: Mapping[str, Any], namespace: str) -> int:
+    """The learner's robot index: its parameter, or the number in a ``robot_<index>`` namespace."""
+    if values["robot_index"] >= 0:
+        return int(values["robot_index"])
+    match = re.fullmatch(r"/?robot_(\d+)/?", namespace)
+    if match is None:
+        raise ParameterError("robot_index", f"is not set and the namespace {namespace!r} is not robot_<index>; "
+                                            "set robot_index to 0, 1, ...")
+    return int(match.group(1))
+
+
+GAME_PARAMETERS = tuple(spec.name for spec in SCHEMA if spec.read_only and spec.roles == _G)
+
+
+def game_signature(values: Mapping[str, Any]) -> dict[str, Any]:
+    """The game parameters that every node must agree on (checked at start-up)."""
+    return {name: values[name] for name in GAME_PARAMETERS}
