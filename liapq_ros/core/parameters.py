@@ -173,8 +173,8 @@ SCHEMA: tuple[ParameterSpec, ...] = (
                   (COORDINATOR,), 0, 2**62),
     ParameterSpec("max_wall_time", "double", 0.0, "Halt after this many seconds (0: no limit)",
                   (COORDINATOR,), 0.0, 1e9),
-    ParameterSpec("evaluation_interval", "int", 0, "Evaluate V^pi(s0) every this many trials (0: at halt only)",
-                  (COORDINATOR,), 0, 2**62),
+    ParameterSpec("evaluation_interval", "int", 0, "Evaluate V^pi(s0) every this many trials (0: at halt only); "
+                  "the learners publish their greedy policy then", (COORDINATOR,), 0, 2**62),
     ParameterSpec("output_dir", "string", "", "Where results are written ('' : nowhere)",
                   (LEARNER, COORDINATOR)),
 )

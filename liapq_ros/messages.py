@@ -1,0 +1,191 @@
+"""The protocol objects of ``liapq_ros.core.protocol`` as standard ROS messages.
+
+Only common_interfaces types are used (an ament_python package cannot generate messages).
+Array layouts are fixed and documented in the README; the one ``layout.dim`` label of each
+array names its fields so that ``ros2 topic echo`` shows what they are. Decoding checks
+every field and raises :class:`MalformedMessage`, so nodes can drop and count bad input.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension
+
+from .core.game import NUM_ACTIONS, GridGame
+from .core.protocol import NO_ACTION, NO_STATE, ActionReply, StepObservation, TrialReport
+
+
+class MalformedMessage(ValueError):
+    """A message that does not follow the protocol (wrong size, out-of-range field, NaN)."""
+
+
+def _labelled(msg, label: str, size: int):
+    msg.layout.dim = [MultiArrayDimension(label=label, size=size, stride=size)]
+    return msg
+
+
+def step_label(num_robots: int) -> str:
+    n = num_robots
+    return (f"trial,step,state_xy[{2 * n}],actions[{n}],rewards[{n}],next_state_xy[{2 * n}],"
+            "terminal,trial_end")
+
+
+def step_size(num_robots: int) -> int:
+    return 4 + 6 * num_robots
+
+
+def encode_step(game: GridGame, obs: StepObservation) -> Float64MultiArray:
+    """``/world/step``: one observation, all fields in one array so it arrives atomically."""
+    n = game.num_robots
+    state_xy = [v for cell in game.decode_state(obs.state) for v in cell]
+    next_xy = [v for cell in game.decode_state(obs.next_state) for v in cell]
+    actions = game.decode_action(obs.joint_action) if obs.has_transition else (NO_ACTION,) * n
+    data = [float(obs.trial), float(obs.step), *map(float, state_xy), *map(float, actions),
+            *map(float, obs.rewards), *map(float, next_xy), float(obs.terminal), float(obs.trial_end)]
+    return _labelled(Float64MultiArray(data=data), step_label(n), len(data))
+
+
+def _as_int(value: float, name: str, lo: int, hi: int) -> int:
+    if not math.isfinite(value) or value != int(value) or not (lo <= value <= hi):
+        raise MalformedMessage(f"{name}={value!r} is not an integer in [{lo}, {hi}]")
+    return int(value)
+
+
+def _cells(game: GridGame, values: Sequence[float], name: str) -> int:
+    cells = []
+    for j in range(game.num_robots):
+        x = _as_int(values[2 * j], f"{name}.x{j}", 0, game.width - 1)
+        y = _as_int(values[2 * j + 1], f"{name}.y{j}", 0, game.height - 1)
+        cells.append((x, y))
+    return game.encode_state(cells)
+
+
+def decode_step(game: GridGame, msg: Float64MultiArray) -> StepObservation:
+    n = game.num_robots
+    data = list(msg.data)
+    if len(data) != step_size(n):
+        raise MalformedMessage(f"step has {len(data)} values, expected {step_size(n)}")
+    trial = _as_int(data[0], "trial", 0, 2**53)
+    step = _as_int(data[1], "step", 0, 2**53)
+    k = 2
+    state = _cells(game, data[k:k + 2 * n], "state")
+    k += 2 * n
+    actions = [_as_int(v, f"action{j}", NO_ACTION, NUM_ACTIONS - 1) for j, v in enumerate(data[k:k + n])]
+    k += n
+    rewards = tuple(data[k:k + n])
+    if not all(math.isfinite(r) for r in rewards):
+        raise MalformedMessage(f"rewards {rewards} are not finite")
+    k += n
+    next_state = _cells(game, data[k:k + 2 * n], "next_state")
+    k += 2 * n
+    terminal = _as_int(data[k], "terminal", 0, 1) == 1
+    trial_end = _as_int(data[k + 1], "trial_end", 0, 1) == 1
+    if all(a == NO_ACTION for a in actions):
+        joint_action = NO_ACTION
+    elif any(a == NO_ACTION for a in actions):
+        raise MalformedMessage(f"actions {actions} mix played and missing actions")
+    else:
+        joint_action = game.encode_action(actions)
+    if terminal != game.is_terminal(next_state):
+        raise MalformedMessage("terminal flag does not match next_state")
+    return StepObservation(trial, step, state, joint_action, rewards, next_state, terminal, trial_end)
+
+
+ACTION_LABEL = "trial,step,robot,action,in_solved_state"
+
+
+def encode_action(reply: ActionReply) -> Int64MultiArray:
+    """``/robot_<j>/action``: the learner's action for the observed step."""
+    data = [reply.trial, reply.step, reply.robot, reply.action, int(reply.in_solved_state)]
+    return _labelled(Int64MultiArray(data=data), ACTION_LABEL, len(data))
+
+
+def decode_action(game: GridGame, msg: Int64MultiArray) -> ActionReply:
+    data = list(msg.data)
+    if len(data) != 5:
+        raise MalformedMessage(f"action has {len(data)} values, expected 5")
+    trial, step, robot, action, solved = data
+    if not (0 <= robot < game.num_robots):
+        raise MalformedMessage(f"robot {robot} is not in [0, {game.num_robots - 1}]")
+    if not (0 <= action < NUM_ACTIONS):
+        raise MalformedMessage(f"action {action} is not in [0, {NUM_ACTIONS - 1}]")
+    if solved not in (0, 1) or trial < 0 or step < 0:
+        raise MalformedMessage(f"action message {data} has an out-of-range field")
+    return ActionReply(trial, step, robot, action, bool(solved))
+
+
+REPORT_LABEL = ("trial,robot,steps,iterations,start_state_solved,proposal,proposal_updates,"
+                "solved_states,known_states")
+
+
+def encode_report(report: TrialReport) -> Int64MultiArray:
+    """``/robot_<j>/trial_report``: the learner's end-of-trial report (trial 0: ready)."""
+    data = [report.trial, report.robot, report.steps, report.iterations, int(report.start_state_solved),
+            report.proposal, report.proposal_updates, report.solved_states, report.known_states]
+    return _labelled(Int64MultiArray(data=data), REPORT_LABEL, len(data))
+
+
+def decode_report(game: GridGame, msg: Int64MultiArray) -> TrialReport:
+    data = list(msg.data)
+    if len(data) != 9:
+        raise MalformedMessage(f"trial report has {len(data)} values, expected 9")
+    trial, robot, steps, iterations, solved, proposal, updates, n_solved, known = data
+    if not (0 <= robot < game.num_robots):
+        raise MalformedMessage(f"robot {robot} is not in [0, {game.num_robots - 1}]")
+    if solved not in (0, 1) or min(trial, steps, iterations, updates, n_solved, known) < 0:
+        raise MalformedMessage(f"trial report {data} has an out-of-range field")
+    if proposal != NO_STATE and not (0 <= proposal < game.num_joint_states):
+        raise MalformedMessage(f"proposal {proposal} is not a joint state")
+    return TrialReport(trial, robot, steps, iterations, bool(solved), proposal, updates, n_solved, known)
+
+
+TRIAL_START_LABEL = "trial,start_state,start_state_xy[2n]"
+
+
+def encode_trial_start(game: GridGame, trial: int, start_state: int) -> Int64MultiArray:
+    """``/coordinator/trial_start``: the next trial and its start state (index and cells)."""
+    xy = [v for cell in game.decode_state(start_state) for v in cell]
+    data = [trial, start_state, *xy]
+    return _labelled(Int64MultiArray(data=data), TRIAL_START_LABEL, len(data))
+
+
+def decode_trial_start(game: GridGame, msg: Int64MultiArray) -> tuple[int, int]:
+    data = list(msg.data)
+    if len(data) != 2 + 2 * game.num_robots:
+        raise MalformedMessage(f"trial start has {len(data)} values, expected {2 + 2 * game.num_robots}")
+    trial, state = data[0], data[1]
+    if trial < 1 or not (0 <= state < game.num_joint_states):
+        raise MalformedMessage(f"trial start {data} is out of range")
+    if _cells(game, [float(v) for v in data[2:]], "start_state") != state:
+        raise MalformedMessage(f"trial start {data}: cells do not match the state index")
+    return trial, state
+
+
+POLICY_LABEL = "trial,robot,then pairs state,action"
+
+
+def encode_policy(trial: int, robot: int, table: dict[int, int]) -> Int64MultiArray:
+    """``/robot_<j>/policy``: the learner's greedy action in every state it learned in."""
+    data = [trial, robot]
+    for state, action in table.items():
+        data.append(state)
+        data.append(action)
+    return _labelled(Int64MultiArray(data=data), POLICY_LABEL, len(data))
+
+
+def decode_policy(game: GridGame, msg: Int64MultiArray) -> tuple[int, int, dict[int, int]]:
+    data = list(msg.data)
+    if len(data) < 2 or len(data) % 2:
+        raise MalformedMessage(f"policy has {len(data)} values, expected 2 + 2k")
+    trial, robot = data[0], data[1]
+    if not (0 <= robot < game.num_robots) or trial < 0:
+        raise MalformedMessage(f"policy header {data[:2]} is out of range")
+    table = {}
+    for k in range(2, len(data), 2):
+        state, action = data[k], data[k + 1]
+        if not (0 <= state < game.num_joint_states) or not (0 <= action < NUM_ACTIONS):
+            raise MalformedMessage(f"policy entry ({state}, {action}) is out of range")
+        table[state] = action
+    return trial, robot, table
