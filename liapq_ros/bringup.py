@@ -1,0 +1,74 @@
+"""``liapq launch``: the whole ROS graph as separate processes, until the coordinator halts.
+
+The stand-in for ``ros2 launch liapq_ros two_robots.launch.py`` where the launch system is
+not installed: it starts the world, one learner per robot (namespace ``robot_<j>``) and
+the coordinator, each with the same ``--params-file`` arguments and ``--set`` overrides
+(as ``-p NAME:=VALUE``), shows their logs prefixed by node, and returns the coordinator's
+exit code. Ctrl-C stops every process.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from .core.scenario import default_parameter_files, scenario_from_files
+from .launcher import run_graph
+
+
+def node_command(module: str, ros_args: list[str]) -> list[str]:
+    """A node process: this interpreter running the node module (no PATH lookup needed)."""
+    return [sys.executable, "-m", f"liapq_ros.nodes.{module}", "--ros-args", *ros_args]
+
+
+def _ros_value(value) -> str:
+    return json.dumps(value) if not isinstance(value, str) else value
+
+
+def graph_commands(files: list[str], overrides: list[tuple[str, object]], num_robots: int,
+                   output_dir: str) -> list[tuple[str, list[str]]]:
+    """The node processes of the graph with their ROS arguments."""
+    common = []
+    for path in files:
+        common += ["--params-file", str(path)]
+    for name, value in overrides:
+        common += ["-p", f"{name}:={_ros_value(value)}"]
+    out = ["-p", f"output_dir:={output_dir}"]
+    commands = [("world", node_command("world_node", common))]
+    for j in range(num_robots):
+        commands.append((f"robot_{j}/learner",
+                         node_command("learner_node", ["-r", f"__ns:=/robot_{j}", *common, *out])))
+    commands.append(("coordinator", node_command("coordinator_node", [*common, *out])))
+    return commands
+
+
+def launch_graph(args) -> int:
+    """Run the graph for the CLI; validates every parameter before starting a process."""
+    from .cli import _overrides, format_summary
+    from .core.results import SUMMARY_JSON
+
+    overrides = _overrides(args)
+    files = [str(Path(f).resolve()) for f in args.params_file] or [str(p) for p in default_parameter_files()]
+    scenario = scenario_from_files(files, overrides)   # ParameterError -> exit 2, nothing started
+    output_dir = args.out or tempfile.mkdtemp(prefix="liapq-launch-")
+    Path(output_dir).mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    commands = graph_commands(files, overrides, scenario.run.game.num_robots, str(Path(output_dir).resolve()))
+    log = sys.stderr if args.json else sys.stdout
+    code = run_graph(commands, env, wait_for="coordinator", stdout=log, stderr=sys.stderr)
+    summary_path = Path(output_dir) / SUMMARY_JSON
+    if code == 0 and summary_path.is_file():
+        summary = json.loads(summary_path.read_text())
+        if args.json:
+            print(json.dumps(summary))
+        else:
+            print(format_summary(summary))
+            print(f"results in {output_dir}")
+    elif code == 0:
+        print(f"liapq launch: error: the coordinator exited without writing {summary_path}", file=sys.stderr)
+        code = 1
+    return code
