@@ -2,8 +2,8 @@
 
 The stand-in for ``ros2 launch liapq_ros two_robots.launch.py`` where the launch system is
 not installed: it starts the world, one learner per robot (namespace ``robot_<j>``) and
-the coordinator, each with the same ``--params-file`` arguments and ``--set`` overrides
-(as ``-p NAME:=VALUE``), shows their logs prefixed by node, and returns the coordinator's
+the coordinator, each with the same ``--params-file`` arguments and the ``--set``
+overrides (in a last parameter file, so they win as they do in-process), shows their logs prefixed by node, and returns the coordinator's
 exit code. Ctrl-C stops every process.
 """
 
@@ -24,24 +24,33 @@ def node_command(module: str, ros_args: list[str]) -> list[str]:
     return [sys.executable, "-m", f"liapq_ros.nodes.{module}", "--ros-args", *ros_args]
 
 
-def _ros_value(value) -> str:
-    return json.dumps(value) if not isinstance(value, str) else value
+def overrides_file(path: Path, overrides: list[tuple[str, object]], num_robots: int, output_dir: str) -> Path:
+    """A parameter file that gives ``--set`` values and ``output_dir`` the last word.
+
+    A ``-p`` argument is a ``/**`` entry, which rcl applies before a node's own section
+    (say ``/coordinator`` in coordinator.yaml); a section per node name, passed after every
+    other file, is merged into those sections and so wins, as ``--set`` does in-process.
+    """
+    import yaml
+
+    values = dict(overrides)
+    sections = {"/world": {"ros__parameters": dict(values)}}
+    for j in range(num_robots):
+        sections[f"/robot_{j}/learner"] = {"ros__parameters": dict(values, output_dir=output_dir)}
+    sections["/coordinator"] = {"ros__parameters": dict(values, output_dir=output_dir)}
+    path.write_text(yaml.safe_dump(sections, sort_keys=False))
+    return path
 
 
-def graph_commands(files: list[str], overrides: list[tuple[str, object]], num_robots: int,
-                   output_dir: str) -> list[tuple[str, list[str]]]:
+def graph_commands(files: list[str], num_robots: int) -> list[tuple[str, list[str]]]:
     """The node processes of the graph with their ROS arguments."""
     common = []
     for path in files:
         common += ["--params-file", str(path)]
-    for name, value in overrides:
-        common += ["-p", f"{name}:={_ros_value(value)}"]
-    out = ["-p", f"output_dir:={output_dir}"]
     commands = [("world", node_command("world_node", common))]
     for j in range(num_robots):
-        commands.append((f"robot_{j}/learner",
-                         node_command("learner_node", ["-r", f"__ns:=/robot_{j}", *common, *out])))
-    commands.append(("coordinator", node_command("coordinator_node", [*common, *out])))
+        commands.append((f"robot_{j}/learner", node_command("learner_node", ["-r", f"__ns:=/robot_{j}", *common])))
+    commands.append(("coordinator", node_command("coordinator_node", common)))
     return commands
 
 
@@ -57,9 +66,13 @@ def launch_graph(args) -> int:
     Path(output_dir).mkdir(parents=True, exist_ok=True)
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    commands = graph_commands(files, overrides, scenario.run.game.num_robots, str(Path(output_dir).resolve()))
-    log = sys.stderr if args.json else sys.stdout
-    code = run_graph(commands, env, wait_for="coordinator", stdout=log, stderr=sys.stderr)
+    num_robots = scenario.run.game.num_robots
+    with tempfile.TemporaryDirectory(prefix="liapq-launch-params-") as scratch:
+        last = overrides_file(Path(scratch) / "overrides.yaml", overrides, num_robots,
+                              str(Path(output_dir).resolve()))
+        commands = graph_commands([*files, str(last)], num_robots)
+        log = sys.stderr if args.json else sys.stdout
+        code = run_graph(commands, env, wait_for="coordinator", stdout=log, stderr=sys.stderr)
     summary_path = Path(output_dir) / SUMMARY_JSON
     if code == 0 and summary_path.is_file():
         summary = json.loads(summary_path.read_text())

@@ -18,9 +18,10 @@ Behaviour of :func:`run_graph`:
   to load its shared libraries;
 * each stdout/stderr line of a child is written to the launcher's
   stdout/stderr as ``[name] line``;
-* it returns when the child named ``wait_for`` exits, with that exit code,
-  after stopping the others (SIGINT, SIGTERM after a grace period, then
-  SIGKILL);
+* it returns when the child named ``wait_for`` exits, with that exit code;
+  the others first get ``settle`` seconds (default 5) to exit by themselves
+  (one exiting non-zero then turns a 0 into its code), then the rest are
+  stopped (SIGINT, SIGTERM after a grace period, then SIGKILL);
 * if any other child exits non-zero first, everything is stopped and that
   child's code is returned, with a message naming it;
 * SIGINT/SIGTERM to the launcher stops every child (well within 5 s) and
@@ -59,6 +60,7 @@ EXIT_SIGINT = 128 + signal.SIGINT
 EXIT_SIGTERM = 128 + signal.SIGTERM
 EXIT_START_FAILED = 127
 
+SETTLE_S = 5.0
 SIGINT_GRACE_S = 2.0
 SIGTERM_GRACE_S = 1.5
 POLL_INTERVAL_S = 0.02
@@ -295,6 +297,7 @@ def run_graph(commands: list[tuple[str, list[str]]],
               unbuffered: bool = True,
               sigint_grace: float = SIGINT_GRACE_S,
               sigterm_grace: float = SIGTERM_GRACE_S,
+              settle: float = SETTLE_S,
               stdout: IO[str] | None = None,
               stderr: IO[str] | None = None) -> int:
     """Run a graph of processes until the ``wait_for`` process exits.
@@ -304,7 +307,9 @@ def run_graph(commands: list[tuple[str, list[str]]],
     :param env: complete environment for every child (default
         ``os.environ``); it is passed through as is, plus
         ``PYTHONUNBUFFERED=1`` when ``unbuffered`` and not already set.
-    :param wait_for: name of the process whose exit ends the run.
+    :param wait_for: name of the process whose exit ends the run; the others
+        then get ``settle`` seconds to exit on their own (a node that exits
+        non-zero then turns a 0 into its code) before they are stopped.
     :param timeout: seconds before giving up (``None``: no limit).
     :returns: exit status of ``wait_for``; or the status of another child
         that exited non-zero first; 124 on timeout; 130/143 when the launcher
@@ -354,6 +359,8 @@ def run_graph(commands: list[tuple[str, list[str]]],
             rc = target.poll()
             if rc is not None:
                 _log(f'{wait_for} exited with code {rc}', log)
+                reported.add(wait_for)
+                rc = _settle(procs, reported, settle, log, rc, caught)
                 return shutdown(f'{wait_for} finished', rc)
             for p in procs:
                 if p is target or p.name in reported:
@@ -375,6 +382,25 @@ def run_graph(commands: list[tuple[str, list[str]]],
             time.sleep(POLL_INTERVAL_S)
 
 
+def _settle(procs: list[NodeProcess], reported: set[str], settle: float, log: IO[str] | None, rc: int,
+            caught: '_SignalCatcher') -> int:
+    """Give the other nodes ``settle`` seconds to exit by themselves; report their codes."""
+    deadline = time.monotonic() + settle
+    while time.monotonic() < deadline and caught.signum is None:
+        if not any(p.running() for p in procs):
+            break
+        time.sleep(POLL_INTERVAL_S)
+    for p in procs:
+        if p.name in reported or p.running():
+            continue
+        reported.add(p.name)
+        prc = p.poll()
+        _log(f'node {p.name!r} exited with code {prc}', log)
+        if prc != 0 and rc == 0:
+            rc = prc
+    return rc
+
+
 def _parse_node(spec: str) -> tuple[str, list[str]]:
     """Parse ``name=command line`` (shell-quoted) into ``(name, argv)``."""
     name, sep, cmd = spec.partition('=')
@@ -394,12 +420,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help='name of the process whose exit ends the run')
     parser.add_argument('--timeout', type=float, default=None,
                         help='give up after this many seconds (exit 124)')
+    parser.add_argument('--settle', type=float, default=SETTLE_S,
+                        help='seconds the others get to exit by themselves '
+                             'after --wait-for exits (default %(default)s)')
     parser.add_argument('nodes', nargs='+', type=_parse_node,
                         metavar='NAME=COMMAND',
                         help='a process, e.g. world="world --ros-args"')
     args = parser.parse_args(argv)
     return run_graph(args.nodes, dict(os.environ), args.wait_for,
-                     args.timeout)
+                     args.timeout, settle=args.settle)
 
 
 if __name__ == '__main__':

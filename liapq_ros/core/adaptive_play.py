@@ -4,6 +4,11 @@ Agent j keeps, for each joint state s, the history H_j(s) of the last ``memory``
 actions of the other robots observed in s. To act it samples ``sample_size`` entries of
 H_j(s) without replacement (all of them if fewer) and best-responds to their empirical
 distribution, with random tie-breaking and ``exploration``.
+
+Speed notes (the learning loop calls these for every step of every robot): the arrays
+are tiny (4 x 4^(n-1)), so the scalar decisions (max, ties, argmax) run on Python lists,
+which give exactly the floats numpy gives; the products Q @ Pi_hat stay numpy calls,
+because a BLAS product may sum in another order than a Python loop.
 """
 
 from __future__ import annotations
@@ -11,34 +16,69 @@ from __future__ import annotations
 from .errors import ParameterError
 
 from collections import deque
+from typing import Sequence
 
 import numpy as np
 
 
-class OpponentHistory:
-    """H_j(s): a bounded window of the others' joint actions with running counts."""
+def uniform_distribution(num_other_actions: int) -> np.ndarray:
+    """The uniform distribution over the others' joint actions (a shared, read-only array)."""
+    uniform = _UNIFORM.get(num_other_actions)
+    if uniform is None:
+        uniform = np.full(num_other_actions, 1.0 / num_other_actions)
+        uniform.flags.writeable = False
+        _UNIFORM[num_other_actions] = uniform
+    return uniform
 
-    __slots__ = ("window", "counts")
+
+_UNIFORM: dict[int, np.ndarray] = {}
+
+
+class OpponentHistory:
+    """H_j(s): a bounded window of the others' joint actions with running counts.
+
+    ``counts[a_-j]`` (a list) is how often a_-j occurs in the window. The empirical
+    distribution is cached until the next :meth:`record`; do not modify it.
+    """
+
+    __slots__ = ("window", "counts", "_distribution")
 
     def __init__(self, memory: int, num_other_actions: int):
         self.window: deque[int] = deque(maxlen=memory)
-        self.counts = np.zeros(num_other_actions, dtype=np.int64)
+        self.counts: list[int] = [0] * num_other_actions
+        self._distribution: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.window)
 
     def record(self, other_action: int) -> None:
-        if len(self.window) == self.window.maxlen:
-            self.counts[self.window[0]] -= 1
-        self.window.append(other_action)
-        self.counts[other_action] += 1
+        window, counts = self.window, self.counts
+        if len(window) == window.maxlen:
+            counts[window[0]] -= 1
+        window.append(other_action)
+        counts[other_action] += 1
+        self._distribution = None
 
     def distribution(self) -> np.ndarray:
         """Empirical distribution of the whole window (uniform when empty)."""
+        distribution = self._distribution
+        if distribution is None:
+            total = len(self.window)
+            if total == 0:
+                distribution = uniform_distribution(len(self.counts))
+            else:
+                # The same floats as (int64 counts array) / total.
+                distribution = np.array([c / total for c in self.counts])
+            self._distribution = distribution
+        return distribution
+
+    def frequent(self, threshold: float) -> list[bool]:
+        """For each a_-j, whether its probability in :meth:`distribution` is >= ``threshold``."""
         total = len(self.window)
         if total == 0:
-            return np.full(len(self.counts), 1.0 / len(self.counts))
-        return self.counts / total
+            p = 1.0 / len(self.counts)
+            return [p >= threshold] * len(self.counts)
+        return [c / total >= threshold for c in self.counts]
 
 
 class AdaptivePlay:
@@ -56,17 +96,33 @@ class AdaptivePlay:
         self.exploration = exploration
         self.num_actions = num_actions
 
+    def samples(self, history: OpponentHistory | None) -> bool:
+        """Whether acting draws a sample of H_j(s) (the window is longer than ``sample_size``)."""
+        return history is not None and len(history) > self.sample_size
+
     def sampled_distribution(self, history: OpponentHistory | None, num_other_actions: int,
                              rng: np.random.Generator) -> np.ndarray:
         """Pi_hat_-j(s) from ``sample_size`` entries drawn without replacement."""
         if history is None or len(history) == 0:
-            return np.full(num_other_actions, 1.0 / num_other_actions)
+            return uniform_distribution(num_other_actions)
         if len(history) <= self.sample_size:
             return history.distribution()
-        picks = rng.choice(len(history), size=self.sample_size, replace=False)
+        return self.draw_sample(history, num_other_actions, rng)
+
+    def draw_sample(self, history: OpponentHistory, num_other_actions: int,
+                    rng: np.random.Generator) -> np.ndarray:
+        """The empirical distribution of ``sample_size`` entries of a longer window.
+
+        One ``rng.choice(len(history), size=sample_size, replace=False)`` (the only draw).
+        """
+        sample_size = self.sample_size
+        picks = rng.choice(len(history), size=sample_size, replace=False)
         window = history.window
-        counts = np.bincount([window[i] for i in picks], minlength=num_other_actions)
-        return counts / self.sample_size
+        counts = [0] * num_other_actions
+        for i in picks.tolist():
+            counts[window[i]] += 1
+        # The same floats as np.bincount(...) / sample_size.
+        return np.array([c / sample_size for c in counts])
 
     def select(self, q: np.ndarray, history: OpponentHistory | None, rng: np.random.Generator) -> int:
         """An action for a state with joint Q-values ``q`` (own action x others' joint action).
@@ -78,21 +134,33 @@ class AdaptivePlay:
         if rng.random() < self.exploration:
             return int(rng.integers(self.num_actions))
         utilities = q @ self.sampled_distribution(history, q.shape[1], rng)
-        return break_ties(utilities, rng)
+        return break_ties(utilities.tolist(), rng)
 
 
 #: Utilities within this distance of the maximum count as tied.
 TIE_TOLERANCE = 1e-12
 
 
-def break_ties(utilities: np.ndarray, rng: np.random.Generator) -> int:
-    """argmax with ties broken uniformly by ``rng`` (no draw when the maximum is unique)."""
-    best = np.flatnonzero(utilities >= utilities.max() - TIE_TOLERANCE)
+def break_ties(utilities: Sequence[float] | np.ndarray, rng: np.random.Generator) -> int:
+    """argmax with ties broken uniformly by ``rng`` (no draw when the maximum is unique).
+
+    One ``rng.integers(number of tied actions)`` when the maximum is tied.
+    """
+    if isinstance(utilities, np.ndarray):
+        utilities = utilities.tolist()
+    threshold = max(utilities) - TIE_TOLERANCE
+    best = [a for a, u in enumerate(utilities) if u >= threshold]
     if len(best) == 1:
-        return int(best[0])
-    return int(best[rng.integers(len(best))])
+        return best[0]
+    return best[int(rng.integers(len(best)))]
 
 
-def greedy(utilities: np.ndarray) -> int:
+def greedy(utilities: Sequence[float] | np.ndarray) -> int:
     """Deterministic argmax: the lowest action index among the tied maxima."""
-    return int(np.argmax(utilities >= utilities.max() - TIE_TOLERANCE))
+    if isinstance(utilities, np.ndarray):
+        utilities = utilities.tolist()
+    threshold = max(utilities) - TIE_TOLERANCE
+    for a, u in enumerate(utilities):
+        if u >= threshold:
+            return a
+    return 0   # only reached with NaN utilities

@@ -152,17 +152,19 @@ class GridGame:
 
     def robot_cells(self, state: int) -> tuple[int, ...]:
         """Cell indices of every robot in a joint state."""
+        num_cells = self.width * self.height
         cells = []
-        for _ in range(self.num_robots):
-            state, c = divmod(state, self.num_cells)
+        for _ in range(len(self.starts)):
+            state, c = divmod(state, num_cells)
             cells.append(c)
         return tuple(cells)
 
     def encode_cells(self, cells: Sequence[int]) -> int:
+        num_cells = self.width * self.height
         index, base = 0, 1
         for c in cells:
             index += c * base
-            base *= self.num_cells
+            base *= num_cells
         return index
 
     def encode_action(self, actions: Sequence[int]) -> int:
@@ -253,7 +255,8 @@ class GridGame:
         moves = self._move_lists
         proposed = [moves[c][a] if ok else c for c, a, ok in zip(current, actions, successes)]
         end, collided = self.resolve(current, proposed)
-        rewards = tuple(self.collision_reward if hit else self.step_reward for hit in collided)
+        collision_reward, step_reward = self.collision_reward, self.step_reward
+        rewards = tuple(collision_reward if hit else step_reward for hit in collided)
         return self.encode_cells(end), rewards
 
     def sample_step(self, state: int, actions: Sequence[int], rng: np.random.Generator) -> tuple[int, tuple[float, ...]]:
@@ -264,8 +267,10 @@ class GridGame:
         """
         if state == self.terminal_state:
             return state, (0.0,) * self.num_robots
-        draws = rng.random(self.num_robots)
-        return self.outcome(state, actions, draws < self.success_probability)
+        draws = rng.random(len(self.starts))
+        p = self.success_probability
+        # The same comparisons as ``draws < p`` on the array, as Python bools.
+        return self.outcome(state, actions, [d < p for d in draws.tolist()])
 
     def transitions(self, state: int, actions: Sequence[int]) -> list[tuple[float, int, tuple[float, ...]]]:
         """Exact outcome distribution of one joint action: ``[(probability, next_state, rewards)]``."""

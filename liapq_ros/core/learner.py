@@ -13,6 +13,18 @@ Decisions where SPEC leaves room (also in the README):
 * The greedy action for labeling and evaluation breaks ties by the lowest action index.
 * A joint state's record (Q-values, counts, history, Pr(Z), observed transitions) is
   created on the first update in that state; elsewhere the initial values are implied.
+
+Speed (the results are bit for bit those of the plain formulas, which a fingerprint of
+whole runs checks: ``benchmarks/fingerprint_core.py``):
+
+* Derived values are cached and dropped when their inputs change: per record the
+  whole-window utilities U_j(Pi_hat(s), .) and the labeling summary (both reset by
+  :meth:`AdaptivePlayQLearner.observe`); per own cell the values of states without a
+  record; per LIAPQ learner the Tr-reachable set from s0, searched again only when a
+  state on it changed or got labeled.
+* Scalar arithmetic on the 4 action values runs on Python floats in the order of
+  operations of the numpy expressions, which gives identical IEEE results; products
+  Q @ Pi_hat stay numpy (BLAS may sum in another order than a Python loop would).
 """
 
 from __future__ import annotations
@@ -22,9 +34,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import ParameterError
-from .adaptive_play import AdaptivePlay, OpponentHistory, greedy
+from .adaptive_play import AdaptivePlay, OpponentHistory, break_ties, greedy, uniform_distribution
 from .game import NUM_ACTIONS, GridGame
-from .protocol import NO_STATE, ActionReply, StepObservation, TrialReport
+from .protocol import NO_ACTION, NO_STATE, ActionReply, StepObservation, TrialReport
 from .relaxation import learn_relaxation, solve_relaxation
 from .schedules import SearchThenConverge
 
@@ -72,7 +84,7 @@ class StateRecord:
     """Everything agent j has learned in one joint state s."""
 
     __slots__ = ("q", "updates", "total_updates", "history", "new_successor_probability", "transitions",
-                 "summary")
+                 "summary", "utilities")
 
     def __init__(self, initial_q: np.ndarray, memory: int):
         self.q = initial_q.copy()                                   # Q_j(s, a_j, a_-j)
@@ -83,9 +95,10 @@ class StateRecord:
         # transitions[a_j][s'] = set of the others' joint actions seen with s -> s' after a_j
         self.transitions: list[dict[int, set[int]]] = [{} for _ in range(NUM_ACTIONS)]
         self.summary: "LabelingSummary | None" = None               # cache, reset on change
+        self.utilities: list[float] | None = None                   # cache of U_j(Pi_hat(s), .), reset on change
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class LabelingSummary:
     """What Definition 1 needs of one state, cached until the state changes."""
 
@@ -131,13 +144,27 @@ class AdaptivePlayQLearner:
         self.records: dict[int, StateRecord] = {}
         self.stats = LearnerStatistics()
         self._cells = game.num_cells
+        self._cell_weight = game.num_cells ** self.robot
         self._robot_weight = NUM_ACTIONS ** self.robot
+        self._terminal = game.terminal_state
+        self._discount = game.discount
+        self._memory = config.memory
+        self._sample_size = config.sample_size
+        self._exploration = config.exploration
+        self._smoothing = config.smoothing
+        # States without a record hold the initial Q of the own cell: their utilities are
+        # per cell. Evaluation uses the mean over a_-j (the empty window's distribution);
+        # acting uses the product with the uniform distribution, as AdaptivePlay.select does.
+        uniform = uniform_distribution(self.num_other_actions)
+        self._unlearned_utilities = [self._initial_rows[c].mean(axis=1).tolist() for c in range(game.num_cells)]
+        self._unlearned_play_utilities = [(self._initial_rows[c] @ uniform).tolist()
+                                          for c in range(game.num_cells)]
 
     # ----------------------------------------------------------------------------------
     # Decomposing joint indices from robot j's point of view
     # ----------------------------------------------------------------------------------
     def own_cell(self, state: int) -> int:
-        return (state // self._cells ** self.robot) % self._cells
+        return (state // self._cell_weight) % self._cells
 
     def split_action(self, joint_action: int) -> tuple[int, int]:
         """(a_j, index of the others' joint action a_-j), both from the joint action index."""
@@ -155,42 +182,66 @@ class AdaptivePlayQLearner:
 
     def expected_utilities(self, state: int) -> np.ndarray:
         """U_j(Pi_hat_-j(s), a_j) for every a_j, Pi_hat from the whole window H_j(s)."""
+        return np.array(self.utilities(state))
+
+    def utilities(self, state: int) -> list[float]:
+        """:meth:`expected_utilities` as a cached list (do not modify it)."""
         record = self.records.get(state)
         if record is None:
-            q = self.initial_q(state)
-            return q.mean(axis=1)
-        return record.q @ record.history.distribution()
+            return self._unlearned_utilities[(state // self._cell_weight) % self._cells]
+        utilities = record.utilities
+        if utilities is None:
+            utilities = record.utilities = (record.q @ record.history.distribution()).tolist()
+        return utilities
 
     def greedy_action(self, state: int) -> int:
         """BR_j against the whole window (no sampling, no exploration), lowest index on ties."""
-        return greedy(self.expected_utilities(state))
+        return greedy(self.utilities(state))
 
     # ----------------------------------------------------------------------------------
     # Acting and learning
     # ----------------------------------------------------------------------------------
     def act(self, state: int) -> int:
-        """Adaptive play in ``state``: sampled best response with exploration."""
+        """Adaptive play in ``state``: sampled best response with exploration.
+
+        The same draws and the same action as ``self.strategy.select(q, H_j(s), rng)``
+        (see there for the draw order). When no sample is drawn (the window is not longer
+        than ``sample_size``) the product Q @ Pi_hat is the cached whole-window one.
+        """
+        rng = self.rng
+        if rng.random() < self._exploration:
+            return int(rng.integers(NUM_ACTIONS))
         record = self.records.get(state)
         if record is None:
-            return self.strategy.select(self.initial_q(state), None, self.rng)
-        return self.strategy.select(record.q, record.history, self.rng)
+            utilities = self._unlearned_play_utilities[(state // self._cell_weight) % self._cells]
+        elif len(record.history) <= self._sample_size:
+            utilities = self.utilities(state)
+        else:
+            sample = self.strategy.draw_sample(record.history, self.num_other_actions, rng)
+            utilities = (record.q @ sample).tolist()
+        return break_ties(utilities, rng)
 
     def observe(self, state: int, joint_action: int, reward: float, next_state: int) -> None:
         """Learn from one transition (s, a, r_j, s'): one learning iteration."""
-        record = self.records.get(state)
+        records = self.records
+        record = records.get(state)
         if record is None:
-            record = self.records[state] = StateRecord(self.initial_q(state), self.config.memory)
+            record = records[state] = StateRecord(self.initial_q(state), self._memory)
         own, others = self.split_action(joint_action)
         record.history.record(others)
-        if self.game.is_terminal(next_state):
+        record.utilities = None          # the window changed (s' may be s)
+        if next_state == self._terminal:
             target = reward
         else:
-            target = reward + self.game.discount * float(self.expected_utilities(next_state).max())
-        n = int(record.updates[own, others])
+            target = reward + self._discount * max(self.utilities(next_state))
+        # Python floats and ints (``item``): the same IEEE arithmetic as on numpy scalars.
+        q, updates = record.q, record.updates
+        n = updates.item(own, others)
         alpha = self.learning_rate(n)
-        record.q[own, others] = (1.0 - alpha) * record.q[own, others] + alpha * target
-        record.updates[own, others] = n + 1
+        q[own, others] = (1.0 - alpha) * q.item(own, others) + alpha * target
+        updates[own, others] = n + 1
         record.total_updates += 1
+        record.utilities = None
         self._observe_successor(record, own, others, next_state)
         self.stats.iterations += 1
 
@@ -201,8 +252,9 @@ class AdaptivePlayQLearner:
         if is_new:
             seen = successors[next_state] = set()
         seen.add(others)
-        mu = self.config.smoothing
-        record.new_successor_probability[own] = (1.0 - mu) * record.new_successor_probability[own] + mu * is_new
+        mu = self._smoothing
+        pr = record.new_successor_probability
+        pr[own] = (1.0 - mu) * pr.item(own) + mu * is_new
         record.summary = None
 
     # ----------------------------------------------------------------------------------
@@ -214,7 +266,7 @@ class AdaptivePlayQLearner:
         if observation.step == 0:
             stats.trial_steps = 0
             stats.trial_states = [observation.next_state]
-        if observation.has_transition:
+        if observation.joint_action != NO_ACTION:     # observation.has_transition
             self.observe(observation.state, observation.joint_action, observation.rewards[self.robot],
                          observation.next_state)
             stats.trial_steps += 1
@@ -236,7 +288,7 @@ class AdaptivePlayQLearner:
 
     # Unlabeled learners: no solved states, every trial from s0.
     def is_solved(self, state: int) -> bool:
-        return self.game.is_terminal(state)
+        return state == self._terminal
 
     @property
     def start_state_solved(self) -> bool:
@@ -277,9 +329,12 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         super().__init__(game, config, relaxation_q)
         self.lowest_utility = game.lowest_reward / (1.0 - game.discount)   # U_L
         self.solved: set[int] = set()
+        self._relaxation_rows = self.relaxation_q.tolist()                  # Q*_j(s_j, .) per cell
+        self._unlearned_summaries: list[LabelingSummary | None] = [None] * game.num_cells
+        self.invalidate_reachable()
 
     def is_solved(self, state: int) -> bool:
-        return state in self.solved or self.game.is_terminal(state)
+        return state in self.solved or state == self._terminal
 
     @property
     def start_state_solved(self) -> bool:
@@ -288,6 +343,10 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
     @property
     def num_solved(self) -> int:
         return len(self.solved)
+
+    def observe(self, state: int, joint_action: int, reward: float, next_state: int) -> None:
+        super().observe(state, joint_action, reward, next_state)
+        self._changed_states.add(state)      # for the cached reachable set
 
     def action_bounds(self, state: int) -> tuple[np.ndarray, np.ndarray]:
         """(upper, lower) action values of every a_j in ``state``."""
@@ -299,22 +358,37 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         return upper, lower
 
     def summary(self, state: int) -> LabelingSummary:
+        """Greedy action, Converged(s) and the Tr-successors of the greedy action, cached."""
         record = self.records.get(state)
-        if record is not None and record.summary is not None:
-            return record.summary
-        utilities = self.expected_utilities(state)
+        if record is None:
+            cell = (state // self._cell_weight) % self._cells
+            summary = self._unlearned_summaries[cell]
+            if summary is None:
+                summary = self._unlearned_summaries[cell] = self._compute_summary(state, None)
+            return summary
+        summary = record.summary
+        if summary is None:
+            summary = record.summary = self._compute_summary(state, record)
+        return summary
+
+    def _compute_summary(self, state: int, record: StateRecord | None) -> LabelingSummary:
+        utilities = self.utilities(state)
         best = greedy(utilities)
-        upper, lower = self.action_bounds(state)
+        pr = _ALL_NEW if record is None else record.new_successor_probability.tolist()
+        relaxed = self._relaxation_rows[(state // self._cell_weight) % self._cells]
+        # upper and lower as in action_bounds, term by term in the same order of operations
+        # (so the same floats): upper = (1 - Pr) U + Pr Q*, lower = (1 - Pr) U + Pr U_L.
+        upper_max = max([(1.0 - p) * u + p * r for p, u, r in zip(pr, utilities, relaxed)])
+        p = pr[best]
+        lower_best = (1.0 - p) * utilities[best] + p * self.lowest_utility
         eps = self.config.epsilon
-        converged = bool(lower[best] + eps / 2.0 >= upper.max() - eps / 2.0)
+        converged = lower_best + eps / 2.0 >= upper_max - eps / 2.0
         if record is None:
             return LabelingSummary(best, converged, ())
-        distribution = record.history.distribution()
-        delta = self.config.delta
+        frequent = record.history.frequent(self.config.delta)     # Pi_hat(a_-j) >= delta
         successors = tuple(nxt for nxt, others in record.transitions[best].items()
-                           if any(distribution[o] >= delta for o in others))
-        record.summary = LabelingSummary(best, converged, successors)
-        return record.summary
+                           if any(frequent[o] for o in others))
+        return LabelingSummary(best, converged, successors)
 
     def converged(self, state: int) -> bool:
         return self.summary(state).converged
@@ -328,36 +402,106 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
 
         If every state met is converged, all of them (the closed stack) are labeled solved.
         """
+        solved, terminal = self.solved, self._terminal
         solved_flag = True
         open_stack: list[int] = []
         closed: list[int] = []
         in_search: set[int] = set()
-        if not self.is_solved(state):
+        if not (state in solved or state == terminal):
             open_stack.append(state)
             in_search.add(state)
         while open_stack:
             s = open_stack.pop()
             closed.append(s)
-            if not self.converged(s):
+            summary = self.summary(s)
+            if not summary.converged:
                 solved_flag = False
                 break
-            for nxt in self.tr_successors(s):
-                if not self.is_solved(nxt) and nxt not in in_search:
+            for nxt in summary.successors:
+                if not (nxt in solved or nxt == terminal) and nxt not in in_search:
                     open_stack.append(nxt)
                     in_search.add(nxt)
         if solved_flag:
-            self.solved.update(closed)
+            solved.update(closed)
         return solved_flag
 
     def end_trial(self, trial: int) -> TrialReport:
         # As in LRTDP: CheckSolved on the trial's states in reverse order of visit, stopping
         # at the first that fails.
+        solved, terminal = self.solved, self._terminal
         for state in reversed(self.stats.trial_states):
-            if self.is_solved(state):
+            if state in solved or state == terminal:
                 continue
             if not self.check_solved(state):
                 break
         return super().end_trial(trial)
+
+    # ----------------------------------------------------------------------------------
+    # The states reachable from s0 through Tr, cached between trials
+    # ----------------------------------------------------------------------------------
+    def invalidate_reachable(self) -> None:
+        """Forget the cached reachable set (call after changing records or labels by hand)."""
+        self._reach_order: list[int] | None = None
+        self._reach_expanded: dict[int, tuple[int, ...]] = {}
+        self._reach_solved: tuple[int, int] = (0, 0)     # (id, size) of the solved set it saw
+        self._changed_states: set[int] = set()
+
+    def _reachable_is_current(self) -> bool:
+        """Whether a new search would find the cached order again.
+
+        The breadth-first search from s0 depends only on the Tr-successors of the states it
+        expands (the unsolved, non-terminal ones) and on which of them are solved. A state's
+        successors change only when its record does (``observe``: ``_changed_states``) and
+        labels are only ever added, so it suffices to look at the expanded states that
+        changed and, when the solved set grew, at whether an expanded state got labeled.
+        """
+        if self._reach_order is None:
+            return False
+        solved, expanded = self.solved, self._reach_expanded
+        solved_id, solved_size = self._reach_solved
+        if id(solved) != solved_id or len(solved) < solved_size:
+            return False
+        if len(solved) != solved_size:
+            if not solved.isdisjoint(expanded):
+                return False
+            self._reach_solved = (solved_id, len(solved))
+        changed = self._changed_states
+        for state in changed:
+            successors = expanded.get(state)
+            if successors is not None and self.summary(state).successors != successors:
+                return False
+        changed.clear()
+        return True
+
+    def _search_reachable(self) -> None:
+        """Breadth-first search from s0 over Tr under the current greedy policy."""
+        start = self.game.start_state
+        order, seen, expanded = [start], {start}, {}
+        solved, terminal, records = self.solved, self._terminal, self.records
+        k = 0
+        while k < len(order):
+            s = order[k]
+            k += 1
+            if s in solved or s == terminal:
+                continue
+            record = records.get(s)
+            summary = None if record is None else record.summary     # self.summary(s), inlined
+            if summary is None:
+                summary = self.summary(s)
+            successors = expanded[s] = summary.successors
+            for nxt in successors:
+                if nxt not in seen:
+                    seen.add(nxt)
+                    order.append(nxt)
+        self._reach_order, self._reach_expanded = order, expanded
+        self._reach_solved = (id(solved), len(solved))
+        self._changed_states.clear()
+
+    def _reachable_unsolved(self) -> dict[int, tuple[int, ...]]:
+        """The unsolved, non-terminal reachable states (in search order) with their Tr-successors."""
+        if not self._reachable_is_current():
+            self._search_reachable()
+        return self._reach_expanded
 
     def reachable_states(self) -> list[int]:
         """Joint states reachable from s0 through Tr under the current greedy policy.
@@ -365,35 +509,26 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         The search does not continue past solved or terminal states (their Tr-successors
         were solved when they were labeled).
         """
-        start = self.game.start_state
-        order, seen = [start], {start}
-        solved, terminal = self.solved, self.game.terminal_state
-        k = 0
-        while k < len(order):
-            s = order[k]
-            k += 1
-            if s in solved or s == terminal:
-                continue
-            for nxt in self.summary(s).successors:
-                if nxt not in seen:
-                    seen.add(nxt)
-                    order.append(nxt)
-        return order
+        if not self._reachable_is_current():
+            self._search_reachable()
+        return list(self._reach_order)
 
     def propose_start_state(self) -> tuple[int, int]:
         """The least-updated unsolved state reachable from s0 (ties: lowest index), or none."""
         if self.start_state_solved:
             return NO_STATE, 0
-        best, best_key = NO_STATE, None
-        solved, terminal, records = self.solved, self.game.terminal_state, self.records
-        for state in self.reachable_states():
-            if state in solved or state == terminal:
-                continue
+        best, best_updates = NO_STATE, -1      # s0 itself is reachable and unsolved
+        records = self.records
+        for state in self._reachable_unsolved():
             record = records.get(state)
-            key = (0 if record is None else record.total_updates, state)
-            if best_key is None or key < best_key:
-                best, best_key = state, key
-        return best, best_key[0]
+            updates = 0 if record is None else record.total_updates
+            if best_updates < 0 or updates < best_updates or (updates == best_updates and state < best):
+                best, best_updates = state, updates
+        return best, best_updates
+
+
+#: Pr_j(Z | s, a_j) of a state without a record: every successor is still new.
+_ALL_NEW = [1.0] * NUM_ACTIONS
 
 
 def compute_relaxation(game: GridGame, config: LearnerConfig) -> np.ndarray:

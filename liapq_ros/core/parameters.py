@@ -10,9 +10,10 @@ A parameter file has one section per node name pattern, each with ``ros__paramet
       ros__parameters:
         seed: 7
 
-Patterns follow rcl: ``*`` matches one name token, ``**`` any number of them. Sections
-apply in file order and files in the order given, so later ones win; ``--set NAME=VALUE``
-applies after every file, like a ``/**`` entry.
+Patterns follow rcl: ``*`` matches one name token, ``**`` any number of them. Values are
+resolved exactly as rcl resolves them (see :func:`collect_overrides`): within one node-name
+key later files win, and keys apply in the order they first appear. ``--set NAME=VALUE``
+applies to every node after every file, so it always wins.
 
 The node names of the graph are ``/world``, ``/coordinator`` and ``/robot_<j>/learner``.
 """
@@ -300,11 +301,21 @@ def parse_set_option(text: str) -> tuple[str, Any]:
 
 def collect_overrides(sections: Sequence[ParameterSection], node_name: str,
                       extra: Iterable[tuple[str, Any]] = ()) -> dict[str, Any]:
-    """The raw parameter values that apply to ``node_name``, later sections winning."""
-    values: dict[str, Any] = {}
+    """The raw parameter values that apply to ``node_name``, resolved exactly as rcl does.
+
+    rcl merges the sections of all files by node-name key (a later value for the same key
+    and name wins) and then applies the keys that match the node in the order each key
+    first appeared; so ``/**`` from the first file, then ``/coordinator`` from a later one
+    lets the latter win even over a ``/**`` that comes after it. ``extra`` (``--set``)
+    comes last and wins over every file.
+    """
+    merged: dict[str, dict[str, Any]] = {}
     for section in sections:
-        if node_pattern_matches(section.pattern, node_name):
-            values.update(section.values)
+        merged.setdefault(section.pattern, {}).update(section.values)
+    values: dict[str, Any] = {}
+    for pattern, section_values in merged.items():
+        if node_pattern_matches(pattern, node_name):
+            values.update(section_values)
     values.update(dict(extra))
     return values
 

@@ -19,7 +19,7 @@ from .parameters import (COORDINATOR, COORDINATOR_NODE, LEARNER, WORLD, WORLD_NO
                          learner_config_from_parameters, learner_node, load_parameter_file,
                          resolve_node_parameters, robot_index_of)
 
-DEFAULT_FILES = ("default.yaml",)
+DEFAULT_FILES = ("default_game.yaml", "robot_0.yaml", "robot_1.yaml", "coordinator.yaml")
 
 
 def config_directory() -> Path:

@@ -29,6 +29,7 @@ class WorldSimulation:
         self.trial = 0
         self.step = 0
         self.state = game.start_state
+        self._terminal = game.terminal_state
         self.trial_over = True
         self.iterations = 0
 
@@ -54,7 +55,7 @@ class WorldSimulation:
         actions = [reply.action for reply in replies]
         next_state, rewards = game.sample_step(self.state, actions, self.rng)
         joint_action = game.encode_action(actions)
-        terminal = game.is_terminal(next_state)
+        terminal = next_state == self._terminal
         self.trial_over = terminal or self.step >= self.max_trial_steps
         observation = StepObservation(self.trial, self.step, self.state, joint_action, rewards, next_state,
                                       terminal, self.trial_over)

@@ -166,7 +166,12 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while rclpy.ok() and not node.done:
-            executor.spin_once(timeout_sec=0.1)
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except Exception:
+                if rclpy.ok():
+                    raise
+                break   # the context was shut down (signal) while a callback was running
         code = node.exit_code
     except ParameterError as exc:
         print(f"[{os.path.basename(argv[0])}] error: {exc}", file=sys.stderr, flush=True)

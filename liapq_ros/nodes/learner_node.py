@@ -67,7 +67,7 @@ class LearnerNode(Node):
         self.solved_pub = self.create_publisher(Bool, robot_topic(j, "start_state_solved"), LATCHED_QOS)
         self.policy_pub = self.create_publisher(Int64MultiArray, robot_topic(j, "policy"), LATCHED_QOS)
         self.progress_pub = self.create_publisher(DiagnosticStatus, robot_topic(j, "progress"), MONITOR_QOS)
-        self.create_subscription(Float64MultiArray, STEP_TOPIC, self.on_step, PROTOCOL_QOS)
+        self.step_sub = self.create_subscription(Float64MultiArray, STEP_TOPIC, self.on_step, PROTOCOL_QOS)
         self.create_subscription(String, HALT_TOPIC, self.on_halt, LATCHED_QOS)
         self.create_subscription(String, GAME_TOPIC, self.on_game_parameters, LATCHED_QOS)
         self.hello_timer = self.create_timer(HELLO_PERIOD_S, self.send_hello)
@@ -92,7 +92,8 @@ class LearnerNode(Node):
         if self.started:
             self.hello_timer.cancel()
             return
-        if not self.game_checked or self.report_pub.get_subscription_count() < 1:
+        if (not self.game_checked or self.report_pub.get_subscription_count() < 1
+                or self.step_sub.get_publisher_count() < 1 or self.action_pub.get_subscription_count() < 1):
             return
         learner = self.learner
         hello = TrialReport(trial=0, robot=self.robot, steps=0, iterations=learner.stats.iterations,

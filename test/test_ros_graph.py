@@ -1,0 +1,236 @@
+"""The ROS graph for real: world, learners and coordinator as separate processes.
+
+Every test here starts node processes on this run's own ROS_DOMAIN_ID with discovery
+limited to localhost (see rosgraph_util). Nothing of rclpy is mocked.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from rosgraph_util import (CONFIG, DEFAULT_FILES, REPO, TINY_GAME, file_args, liapq, node, read_summary,
+                           require_rclpy, ros_env, set_args)
+
+from liapq_ros.core.engine import Engine
+from liapq_ros.core.parameters import parse_set_option
+from liapq_ros.core.scenario import scenario_from_files
+
+SUMMARY_KEYS = {"algorithm", "seed", "halted", "trials", "iterations", "v_star_start", "v_pi_start",
+                "expected_steps_star", "expected_steps_pi", "wall_s"}
+
+
+def setup_module():
+    require_rclpy()
+
+
+def _csv(path):
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def _tables(path):
+    with np.load(path, allow_pickle=False) as arrays:
+        return {k: arrays[k] for k in arrays.files if k != "meta"}
+
+
+@pytest.fixture(scope="module")
+def default_ros_run(tmp_path_factory):
+    """The README's main job: the default two-robot scenario over ROS, to its halt."""
+    out = tmp_path_factory.mktemp("ros_default")
+    result = liapq("launch", "--json", "--out", str(out), timeout=400)
+    return result, out
+
+
+def test_default_scenario_halts_and_every_node_exits_0(default_ros_run):
+    result, out = default_ros_run
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = read_summary(out)
+    assert SUMMARY_KEYS <= set(summary)
+    assert summary["halted"] is True and summary["halt_reason"] == "all_start_states_solved"
+    for name in ("world", "robot_0/learner", "robot_1/learner"):
+        assert f"node '{name}' exited with code 0" in result.stderr, result.stderr[-2000:]
+    assert "coordinator exited with code 0" in result.stderr
+    # The printed JSON is the summary file.
+    printed = __import__("json").loads(result.stdout.strip().splitlines()[-1])
+    assert printed == summary
+    assert summary["v_pi_start"] >= summary["v_star_start"] - 0.1
+    assert summary["reach_probability_pi"] >= 0.99
+
+
+def test_ros_graph_and_in_process_engine_give_the_same_run(default_ros_run, tmp_path):
+    _, ros_out = default_ros_run
+    result = liapq("train", "--json", "--out", str(tmp_path), timeout=300)
+    assert result.returncode == 0, result.stderr
+    ros_rows, local_rows = _csv(ros_out / "trials.csv"), _csv(tmp_path / "trials.csv")
+    assert len(ros_rows) == len(local_rows) > 100
+    assert ros_rows == local_rows      # same trials, start states, lengths, iterations, labels
+    ros_summary, local_summary = read_summary(ros_out), read_summary(tmp_path)
+    for key in SUMMARY_KEYS - {"wall_s"}:
+        assert ros_summary[key] == local_summary[key], key
+    for robot in (0, 1):
+        ros_tables = _tables(ros_out / f"robot_{robot}_tables.npz")
+        local_tables = _tables(tmp_path / f"robot_{robot}_tables.npz")
+        assert ros_tables.keys() == local_tables.keys()
+        for key in ros_tables:
+            assert np.array_equal(ros_tables[key], local_tables[key]), (robot, key)
+
+
+class _Recorder:
+    """An rclpy node in the test process that records every topic of the graph."""
+
+    def __init__(self, num_robots: int):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from rclpy.executors import SingleThreadedExecutor
+        from std_msgs.msg import Bool, Float64MultiArray, Int64MultiArray, String
+        from visualization_msgs.msg import MarkerArray
+
+        from liapq_ros.nodes.common import LATCHED_QOS, MONITOR_QOS, PROTOCOL_QOS
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("test_recorder", context=self.context)
+        self.messages: dict[str, list] = {}
+        topics = [("/world/step", Float64MultiArray, PROTOCOL_QOS), ("/world/markers", MarkerArray, LATCHED_QOS),
+                  ("/world/status", DiagnosticStatus, MONITOR_QOS),
+                  ("/coordinator/trial_start", Int64MultiArray, LATCHED_QOS),
+                  ("/coordinator/halt", String, LATCHED_QOS), ("/coordinator/game_parameters", String, LATCHED_QOS),
+                  ("/coordinator/status", DiagnosticStatus, MONITOR_QOS)]
+        for j in range(num_robots):
+            topics += [(f"/robot_{j}/action", Int64MultiArray, PROTOCOL_QOS),
+                       (f"/robot_{j}/trial_report", Int64MultiArray, PROTOCOL_QOS),
+                       (f"/robot_{j}/start_state_solved", Bool, LATCHED_QOS),
+                       (f"/robot_{j}/policy", Int64MultiArray, LATCHED_QOS),
+                       (f"/robot_{j}/progress", DiagnosticStatus, MONITOR_QOS)]
+        for name, kind, qos in topics:
+            self.messages[name] = []
+            self.node.create_subscription(kind, name, lambda msg, name=name: self.messages[name].append(msg), qos)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.running = True
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        while self.running:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self):
+        self.running = False
+        self.thread.join(timeout=5)
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def test_every_topic_carries_its_documented_messages(tmp_path, monkeypatch):
+    for key, value in ros_env().items():
+        monkeypatch.setenv(key, value)
+    recorder = _Recorder(num_robots=2)
+    try:
+        time.sleep(1.0)  # let the recorder be discovered before the graph starts
+        result = liapq("launch", "--json", "--out", str(tmp_path), *set_args(TINY_GAME), timeout=300)
+        assert result.returncode == 0, result.stderr[-3000:]
+        time.sleep(1.0)
+    finally:
+        recorder.close()
+    m = recorder.messages
+    summary = read_summary(tmp_path)
+    steps = m["/world/step"]
+    assert steps, "no /world/step message recorded"
+    # /world/step: trial, step, state_xy[4], actions[2], rewards[2], next_state_xy[4], terminal, trial_end
+    assert all(len(s.data) == 16 for s in steps)
+    assert steps[0].layout.dim[0].label.startswith("trial,step,state_xy[4],actions[2],rewards[2]")
+    by_trial: dict[int, list] = {}
+    for s in steps:
+        by_trial.setdefault(int(s.data[0]), []).append(list(s.data))
+    assert max(by_trial) == summary["trials"]
+    transitions = 0
+    for trial, rows in by_trial.items():
+        unique = []
+        for row in rows:             # a resent observation is the same row again
+            if not unique or row != unique[-1]:
+                unique.append(row)
+        assert [int(r[1]) for r in unique] == list(range(len(unique))), trial
+        assert unique[0][6:8] == [-1.0, -1.0]            # step 0 carries no transition
+        for prev, cur in zip(unique, unique[1:]):
+            assert cur[2:6] == prev[10:14]               # lock step: state = previous next_state
+        for row in unique[1:]:
+            if row[6] >= 0:
+                transitions += 1
+                assert set(row[8:10]) <= {-0.04, -0.3}   # step or collision reward
+        assert unique[-1][15] == 1.0                     # the trial ends with its last observation
+    assert transitions == summary["iterations"]
+    # /robot_j/action: trial, step, robot, action, in_solved_state — one per non-final observation
+    for j in (0, 1):
+        actions = m[f"/robot_{j}/action"]
+        assert actions and all(len(a.data) == 5 and a.data[2] == j and 0 <= a.data[3] < 4 for a in actions)
+        reports = [r for r in m[f"/robot_{j}/trial_report"] if r.data[0] > 0]
+        assert sorted({r.data[0] for r in reports}) == list(range(1, summary["trials"] + 1))
+        assert reports[-1].data[4] == 1                  # start_state_solved at the halt
+        assert m[f"/robot_{j}/start_state_solved"][-1].data is True
+        assert m[f"/robot_{j}/progress"], "no progress"
+        keys = {kv.key for kv in m[f"/robot_{j}/progress"][-1].values}
+        assert {"trials", "iterations", "solved_states", "dropped_malformed"} <= keys
+        policy = m[f"/robot_{j}/policy"][-1].data
+        assert policy[1] == j and len(policy) % 2 == 0
+    assert m["/coordinator/halt"][-1].data == "all_start_states_solved"
+    starts = m["/coordinator/trial_start"]
+    assert starts[0].data[0] == 1 and len(starts[0].data) == 6
+    markers = m["/world/markers"]
+    assert markers, "no markers"
+    namespaces = {mk.ns for mk in markers[-1].markers}
+    assert {"grid", "goals", "robots"} <= namespaces
+
+
+def test_a_robot_parameter_file_changes_that_robot_only(tmp_path):
+    robot_1 = tmp_path / "robot_1_explores.yaml"
+    robot_1.write_text("/robot_1/learner:\n  ros__parameters:\n    robot_index: 1\n    exploration: 0.6\n")
+    files = [CONFIG / "default_game.yaml", CONFIG / "robot_0.yaml", robot_1, CONFIG / "coordinator.yaml"]
+    extra = ["max_trials=40", "algorithm=iapq"]
+    ros_out = tmp_path / "ros"
+    result = liapq("launch", "--json", "--out", str(ros_out), *file_args(files), *set_args(extra), timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    metas = {}
+    for robot in (0, 1):
+        with np.load(ros_out / f"robot_{robot}_tables.npz", allow_pickle=False) as arrays:
+            metas[robot] = __import__("json").loads(bytes(arrays["meta"]).decode())["config"]
+    assert metas[0]["exploration"] == 0.1 and metas[1]["exploration"] == 0.6
+    # It is a different run from the one without that file, and the same as in-process.
+    scenario = scenario_from_files(files, [parse_set_option(a) for a in extra])
+    default = scenario_from_files(DEFAULT_FILES, [parse_set_option(a) for a in extra])
+    assert scenario.learners[1]["exploration"] == 0.6 and scenario.learners[0]["exploration"] == 0.1
+    local = Engine(scenario.run).run()
+    base = Engine(default.run).run()
+    ros_rows = _csv(ros_out / "trials.csv")
+    assert [int(r["iterations"]) for r in ros_rows] == [r.iterations for r in local.referee.records]
+    assert [r.iterations for r in local.referee.records] != [r.iterations for r in base.referee.records]
+
+
+@pytest.mark.parametrize("args, name", [
+    (["-p", "memory:=0"], "memory"),
+    (["-p", "algorithm:=sarsa"], "algorithm"),
+    (["-p", "no_such_parameter:=3"], "no_such_parameter"),
+    (["-p", "success_probability:=1.5"], "success_probability"),
+])
+def test_a_bad_parameter_is_refused_with_its_name(args, name):
+    started = time.monotonic()
+    result = node("learner_node", "-r", "__ns:=/robot_0", "--params-file", str(CONFIG / "default_game.yaml"),
+                  *args, timeout=30)
+    assert result.returncode == 2
+    assert name in result.stderr and "Traceback" not in result.stderr
+    assert time.monotonic() - started < 10
+
+
+def test_launch_refuses_bad_input_before_starting_anything(tmp_path):
+    result = liapq("launch", "--set", "starts=[0, 0, 9, 9]", "--out", str(tmp_path / "never"), timeout=60)
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0 and "starts" in result.stderr
+    assert not (tmp_path / "never").exists()
