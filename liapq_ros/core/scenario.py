@@ -23,18 +23,22 @@ DEFAULT_FILES = ("default_game.yaml", "robot_0.yaml", "robot_1.yaml", "coordinat
 
 
 def config_directory() -> Path:
-    """The package's ``config`` directory: installed share dir first, then the source tree."""
-    candidates = []
+    """The package's ``config`` directory.
+
+    The source tree's when this code runs from a checkout (so edits to ``config/`` take
+    effect), else the installed share directory: the ament index's (colcon install), or
+    ``<prefix>/share/liapq_ros/config`` (pip install).
+    """
+    import sys
+
+    candidates = [Path(__file__).resolve().parents[2] / "config"]
     try:  # A ROS install (colcon): the ament index knows the share directory.
         from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
 
         candidates.append(Path(get_package_share_directory("liapq_ros")) / "config")
-    except Exception:  # noqa: BLE001 - absent index or package: try the other places
+    except Exception:  # noqa: BLE001 - no index or no such package there: try the next place
         pass
-    import sys
-
     candidates.append(Path(sys.prefix) / "share" / "liapq_ros" / "config")
-    candidates.append(Path(__file__).resolve().parents[2] / "config")
     for candidate in candidates:
         if (candidate / DEFAULT_FILES[0]).is_file():
             return candidate
