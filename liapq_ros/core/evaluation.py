@@ -66,28 +66,11 @@ def solve_team_optimum(game: GridGame, tolerance: float = 1e-12, max_iterations:
     q = expected_reward + gamma * (value[model.next_state] @ prob)
     # Ties go to the lowest joint action index, so the optimum's step count is reproducible.
     policy = np.argmax(q >= q.max(axis=1, keepdims=True) - 1e-12, axis=1)
-    steps = _expected_steps_array(game, model, policy)
+    # Steps are counted over the states the greedy policy reaches from s0 only: elsewhere
+    # (say, robots in the wrong order in a corridor) the terminal state may be unreachable.
+    steps = evaluate_joint_policy(game, lambda s: int(policy[s])).expected_steps
     return TeamOptimum(value=value, policy=policy, start_value=float(value[game.start_state]),
                        expected_steps=float(steps), iterations=iterations)
-
-
-def _expected_steps_array(game: GridGame, model: JointModel, policy: np.ndarray,
-                          tolerance: float = 1e-10, max_iterations: int = 1_000_000) -> float:
-    states = np.arange(game.num_joint_states)
-    nxt = model.next_state[states, policy]             # (S, K)
-    prob = model.probability
-    steps = np.zeros(game.num_joint_states)
-    terminal = game.terminal_state
-    for _ in range(max_iterations):
-        new_steps = 1.0 + steps[nxt] @ prob
-        new_steps[terminal] = 0.0
-        if np.max(np.abs(new_steps - steps)) < tolerance:
-            steps = new_steps
-            break
-        steps = new_steps
-    else:
-        return float("inf")
-    return float(steps[game.start_state])
 
 
 def evaluate_joint_policy(game: GridGame, policy: Callable[[int], int], start: int | None = None,
