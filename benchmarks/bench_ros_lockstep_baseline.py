@@ -67,6 +67,17 @@ def make_executor(kind: str):
     raise ValueError(f'unknown executor {kind!r}; choose from {EXECUTORS}')
 
 
+def spin_until_done(executor, future, timeout_s: float | None = None) -> None:
+    """``spin_until_future_complete`` that is safe for both executors.
+
+    rclpy 7.1.x's ``EventsExecutor.spin_until_future_complete`` never returns
+    with ``timeout_sec=None`` (busy, and deaf to SIGINT/SIGTERM) and returns
+    at once for a negative timeout, so always pass a finite timeout.
+    """
+    executor.spin_until_future_complete(
+        future, timeout_sec=1e9 if timeout_s is None else timeout_s)
+
+
 def bench_env(domain_id: int, base: dict | None = None) -> dict:
     """Full copy of ``base`` (default ``os.environ``) with an isolated DDS
     domain: ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE``."""
@@ -181,9 +192,8 @@ def run_world(executor_kind: str, n_learners: int, duration_s: float,
     executor = make_executor(executor_kind)
     executor.add_node(node)
     try:
-        executor.spin_until_future_complete(
-            done_future, timeout_sec=match_timeout_s + warmup_s
-            + duration_s + 30.0)
+        spin_until_done(executor, done_future,
+                        match_timeout_s + warmup_s + duration_s + 30.0)
         # let the stop marker go out before tearing down
         t_flush = time.perf_counter() + 0.3
         while time.perf_counter() < t_flush:
@@ -197,7 +207,9 @@ def run_world(executor_kind: str, n_learners: int, duration_s: float,
     if 'error' in state:
         return {'error': state['error']}
     if state['t_end'] is None:
-        return {'error': 'benchmark did not finish in time'}
+        return {'error': 'benchmark did not finish in time',
+                'step': state['step'], 'resends': state['resends'],
+                'started': state['started']}
     rounds = state['step_at_end'] - state['step_at_measure']
     elapsed = state['t_end'] - state['t_measure']
     times_us = sorted(t * 1e6 for t in state['round_times'])
@@ -221,6 +233,7 @@ def run_learner(executor_kind: str, index: int, action_len: int) -> None:
     """Learner process body: answer every step with ``action_len`` ints
     (the step number first) until the stop marker arrives."""
     import rclpy
+    from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
     from std_msgs.msg import Float64MultiArray, Int64MultiArray
 
@@ -246,8 +259,8 @@ def run_learner(executor_kind: str, index: int, action_len: int) -> None:
     executor = make_executor(executor_kind)
     executor.add_node(node)
     try:
-        executor.spin_until_future_complete(done_future)
-    except KeyboardInterrupt:
+        spin_until_done(executor, done_future)
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         executor.shutdown()

@@ -38,7 +38,11 @@ def overrides_file(path: Path, overrides: list[tuple[str, object]], num_robots: 
     for j in range(num_robots):
         sections[f"/robot_{j}/learner"] = {"ros__parameters": dict(values, output_dir=output_dir)}
     sections["/coordinator"] = {"ros__parameters": dict(values, output_dir=output_dir)}
-    path.write_text(yaml.safe_dump(sections, sort_keys=False))
+    class _NoAliases(yaml.SafeDumper):   # rcl refuses YAML anchors and aliases
+        def ignore_aliases(self, data):
+            return True
+
+    path.write_text(yaml.dump(sections, Dumper=_NoAliases, sort_keys=False))
     return path
 
 

@@ -95,7 +95,11 @@ def read_pids(tmp_path: Path, tags, timeout: float = 10.0) -> dict[str, int]:
 
 
 def run_captured(commands, wait_for='coordinator', timeout=20.0, **kw):
-    """Run :func:`run_graph` in-process; return ``(rc, stdout, stderr)``."""
+    """Run :func:`run_graph` in-process; return ``(rc, stdout, stderr)``.
+
+    ``settle`` defaults to 0.3 s here to keep the tests fast.
+    """
+    kw.setdefault('settle', 0.3)
     out, err = io.StringIO(), io.StringIO()
     rc = run_graph(commands, dict(os.environ), wait_for, timeout,
                    stdout=out, stderr=err, **kw)
@@ -187,6 +191,25 @@ def test_early_clean_exit_of_other_node_is_tolerated(tmp_path):
     assert "node 'helper' exited with code 0" in err
 
 
+def test_settle_lets_others_finish_and_reports_their_failure(tmp_path):
+    """After the coordinator exits 0, a node that then exits non-zero by
+    itself within ``settle`` turns the result into its code; one that exits
+    0 keeps it 0."""
+    coord = write_script(tmp_path, 'coord', 'time.sleep(0.3)\n')
+    late_fail = write_script(tmp_path, 'late_fail', 'time.sleep(0.6)\n'
+                             'sys.exit(4)\n')
+    late_ok = write_script(tmp_path, 'late_ok', 'time.sleep(0.6)\n')
+    rc, _out, err = run_captured([('coordinator', coord),
+                                  ('learner', late_fail)], settle=3.0)
+    assert rc == 4
+    assert "node 'learner' exited with code 4" in err
+    t0 = time.monotonic()
+    rc, _out, _err = run_captured([('coordinator', coord),
+                                   ('learner', late_ok)], settle=3.0)
+    assert rc == 0
+    assert time.monotonic() - t0 < 2.5  # settle ends once all have exited
+
+
 def test_killed_by_signal_maps_to_128_plus_n(tmp_path):
     """A waited process killed by SIGKILL yields 137, like a shell."""
     coord = write_script(tmp_path, 'coord', '''
@@ -228,7 +251,7 @@ def test_environment_passed_through(tmp_path):
     env = dict(os.environ, LIAPQ_TEST_VAR='42', LD_LIBRARY_PATH='/x:/y')
     out = io.StringIO()
     rc = run_graph([('coordinator', coord)], env, 'coordinator', 20,
-                   stdout=out, stderr=io.StringIO())
+                   settle=0.3, stdout=out, stderr=io.StringIO())
     assert rc == 0
     lines = out.getvalue().splitlines()
     assert '[coordinator] X=42' in lines
@@ -287,7 +310,8 @@ def start_launcher(tmp_path, wait_for='coordinator', timeout=None):
         'parent': write_script(tmp_path, 'parent',
                                "NAME = 'parent'\n" + PARENT_OF_ORPHAN),
     }
-    argv = [PY, '-m', 'liapq_ros.launcher', '--wait-for', wait_for]
+    argv = [PY, '-m', 'liapq_ros.launcher', '--wait-for', wait_for,
+            '--settle', '0.3']
     if timeout is not None:
         argv += ['--timeout', str(timeout)]
     argv += [f'{name}={shlex.join(cmd)}'

@@ -153,7 +153,8 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
     with 0 after its ``shutdown_hook``.
     """
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
 
     argv = list(sys.argv if argv is None else argv)
     default_discovery_range()
@@ -163,7 +164,10 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
         precheck_parameter_files(argv)
         rclpy.init(args=argv)
         node = make_node(argv)
-        executor = SingleThreadedExecutor()
+        # The events executor turns a lock-step round around 2-4 times faster than the
+        # SingleThreadedExecutor here (benchmarks/bench_ros_lockstep_baseline.py). It must
+        # always be spun with a finite timeout: without one it cannot be interrupted.
+        executor = EventsExecutor()
         executor.add_node(node)
         while rclpy.ok() and not node.done:
             try:
