@@ -51,16 +51,14 @@ def _colcon_command() -> list[str]:
 
 
 def _require_colcon() -> None:
-    """Skip (locally) or fail (in CI) when colcon is not installed."""
+    """Fail with the install command when colcon is not installed."""
     try:
         import colcon_core  # noqa: F401
         import colcon_ros  # noqa: F401
     except ImportError as exc:  # pragma: no cover - depends on environment
-        msg = (f'colcon not installed ({exc}); '
-               'pip install colcon-core colcon-ros colcon-python-setup-py')
-        if os.environ.get('CI'):
-            pytest.fail(msg)
-        pytest.skip(msg)
+        pytest.fail(f'colcon not installed ({exc}); '
+                    'pip install colcon-core colcon-ros colcon-python-setup-py '
+                    '(bash scripts/liapq.sh setup does)')
 
 
 def colcon_build(tmp_path: Path, source: Path = REPO_ROOT) -> Path:
@@ -191,3 +189,42 @@ def test_python_package_importable_from_install(install_prefix):
     assert Path(module_file).is_relative_to(install_prefix), module_file
     assert eps.split(',') == sorted(EXECUTABLES)
     assert Path(share) == install_prefix / 'share' / PACKAGE
+
+
+def test_installed_executables_run_the_default_scenario_to_its_halt(install_prefix, tmp_path):
+    """lib/liapq_ros/{world,learner,coordinator} with share/liapq_ros/config, as
+    ``ros2 run liapq_ros <node> --ros-args --params-file ...`` would start them."""
+    import json
+    import random
+
+    from liapq_ros.launcher import run_graph
+
+    libexec = install_prefix / 'lib' / PACKAGE
+    config = install_prefix / 'share' / PACKAGE / 'config'
+    game = ['--params-file', str(config / 'default_game.yaml')]
+    out = tmp_path / 'out'
+    results = ['-p', f'output_dir:={out}']
+    commands = [
+        ('world', [str(libexec / 'world'), '--ros-args', *game]),
+        ('robot_0/learner', [str(libexec / 'learner'), '--ros-args', '-r', '__ns:=/robot_0', *game,
+                             '--params-file', str(config / 'robot_0.yaml'), *results]),
+        ('robot_1/learner', [str(libexec / 'learner'), '--ros-args', '-r', '__ns:=/robot_1', *game,
+                             '--params-file', str(config / 'robot_1.yaml'), *results]),
+        ('coordinator', [str(libexec / 'coordinator'), '--ros-args', *game,
+                         '--params-file', str(config / 'coordinator.yaml'), *results]),
+    ]
+    env = installed_env(install_prefix)
+    env['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(1, 200))
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONPATH'] = str(_site_packages(install_prefix))   # the install tree only, not the source
+    log = tmp_path / 'graph.log'
+    with open(log, 'w') as sink:
+        code = run_graph(commands, env, wait_for='coordinator', timeout=400, cwd=str(tmp_path),
+                         stdout=sink, stderr=sink)
+    text = log.read_text()
+    assert code == 0, text[-3000:]
+    for name in ('world', 'robot_0/learner', 'robot_1/learner'):
+        assert f"node '{name}' exited with code 0" in text, text[-3000:]
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['halted'] is True
+    assert (out / 'robot_0_tables.npz').is_file() and (out / 'robot_1_tables.npz').is_file()
