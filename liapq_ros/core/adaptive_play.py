@@ -8,7 +8,9 @@ distribution, with random tie-breaking and ``exploration``.
 Speed notes (the learning loop calls these for every step of every robot): the arrays
 are tiny (4 x 4^(n-1)), so the scalar decisions (max, ties, argmax) run on Python lists,
 which give exactly the floats numpy gives; the products Q @ Pi_hat stay numpy calls,
-because a BLAS product may sum in another order than a Python loop.
+because a BLAS product may sum in another order than a Python loop. Empirical
+distributions are shared read-only arrays looked up by their counts (there are few
+distinct ones), so that a window's distribution is built once, not at every change.
 """
 
 from __future__ import annotations
@@ -32,6 +34,16 @@ def uniform_distribution(num_other_actions: int) -> np.ndarray:
 
 
 _UNIFORM: dict[int, np.ndarray] = {}
+
+#: Empirical distributions by their counts, shared by every window (read-only arrays).
+_DISTRIBUTIONS: dict[tuple[int, ...], np.ndarray] = {}
+#: The frequent joint actions of the others by (threshold, counts), see OpponentHistory.frequent.
+_FREQUENT: dict[tuple[float, tuple[int, ...]], frozenset[int]] = {}
+
+#: At most this many entries are kept in each cache by counts. Windows of up to 10 entries
+#: over the K = 4 joint actions of one other robot have 1,000 possible counts and samples of
+#: 5 have 56, so two robots never fill it; with three robots (K = 16) it keeps the first ones.
+DISTRIBUTION_CACHE_SIZE = 4096
 
 
 class OpponentHistory:
@@ -67,18 +79,31 @@ class OpponentHistory:
             if total == 0:
                 distribution = uniform_distribution(len(self.counts))
             else:
-                # The same floats as (int64 counts array) / total.
-                distribution = np.array([c / total for c in self.counts])
+                key = tuple(self.counts)            # the counts fix the total too
+                distribution = _DISTRIBUTIONS.get(key)
+                if distribution is None:
+                    # The same floats as (int64 counts array) / total.
+                    distribution = np.array([c / total for c in key])
+                    if len(_DISTRIBUTIONS) < DISTRIBUTION_CACHE_SIZE:
+                        distribution.flags.writeable = False
+                        _DISTRIBUTIONS[key] = distribution
             self._distribution = distribution
         return distribution
 
-    def frequent(self, threshold: float) -> list[bool]:
-        """For each a_-j, whether its probability in :meth:`distribution` is >= ``threshold``."""
+    def frequent(self, threshold: float) -> frozenset[int]:
+        """The a_-j whose probability in :meth:`distribution` is >= ``threshold``."""
         total = len(self.window)
         if total == 0:
-            p = 1.0 / len(self.counts)
-            return [p >= threshold] * len(self.counts)
-        return [c / total >= threshold for c in self.counts]
+            total, counts = len(self.counts), (1,) * len(self.counts)     # uniform: 1 / K each
+        else:
+            counts = tuple(self.counts)
+        key = (threshold, counts)
+        frequent = _FREQUENT.get(key)
+        if frequent is None:
+            frequent = frozenset(a for a, c in enumerate(counts) if c / total >= threshold)
+            if len(_FREQUENT) < DISTRIBUTION_CACHE_SIZE:
+                _FREQUENT[key] = frequent
+        return frequent
 
 
 class AdaptivePlay:
@@ -95,6 +120,8 @@ class AdaptivePlay:
         self.sample_size = sample_size
         self.exploration = exploration
         self.num_actions = num_actions
+        # The empirical distributions of samples, by their counts (few distinct ones).
+        self._sample_distributions: dict[tuple[int, ...], np.ndarray] = {}
 
     def samples(self, history: OpponentHistory | None) -> bool:
         """Whether acting draws a sample of H_j(s) (the window is longer than ``sample_size``)."""
@@ -115,14 +142,20 @@ class AdaptivePlay:
 
         One ``rng.choice(len(history), size=sample_size, replace=False)`` (the only draw).
         """
-        sample_size = self.sample_size
-        picks = rng.choice(len(history), size=sample_size, replace=False)
-        window = history.window
+        sample_size, window = self.sample_size, history.window
+        picks = rng.choice(len(window), size=sample_size, replace=False)
         counts = [0] * num_other_actions
         for i in picks.tolist():
             counts[window[i]] += 1
-        # The same floats as np.bincount(...) / sample_size.
-        return np.array([c / sample_size for c in counts])
+        key = tuple(counts)
+        distribution = self._sample_distributions.get(key)
+        if distribution is None:
+            # The same floats as np.bincount(...) / sample_size.
+            distribution = np.array([c / sample_size for c in counts])
+            if len(self._sample_distributions) < DISTRIBUTION_CACHE_SIZE:
+                distribution.flags.writeable = False
+                self._sample_distributions[key] = distribution
+        return distribution
 
     def select(self, q: np.ndarray, history: OpponentHistory | None, rng: np.random.Generator) -> int:
         """An action for a state with joint Q-values ``q`` (own action x others' joint action).
@@ -144,14 +177,16 @@ TIE_TOLERANCE = 1e-12
 def break_ties(utilities: Sequence[float] | np.ndarray, rng: np.random.Generator) -> int:
     """argmax with ties broken uniformly by ``rng`` (no draw when the maximum is unique).
 
-    One ``rng.integers(number of tied actions)`` when the maximum is tied.
+    Tied: within ``TIE_TOLERANCE`` of the maximum. One ``rng.integers(number of tied
+    actions)`` when the maximum is tied.
     """
     if isinstance(utilities, np.ndarray):
         utilities = utilities.tolist()
-    threshold = max(utilities) - TIE_TOLERANCE
+    best_value = max(utilities)
+    threshold = best_value - TIE_TOLERANCE
+    if len(utilities) == 1 or sorted(utilities)[-2] < threshold:
+        return utilities.index(best_value)           # the unique maximum (the usual case)
     best = [a for a, u in enumerate(utilities) if u >= threshold]
-    if len(best) == 1:
-        return best[0]
     return best[int(rng.integers(len(best)))]
 
 

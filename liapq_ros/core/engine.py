@@ -66,13 +66,15 @@ class Engine:
 
     def run_trial(self, decision: TrialDecision) -> list[TrialReport]:
         """One trial of the lock-step protocol; returns the learners' end-of-trial reports."""
-        observation = self.world.start_trial(decision.next_trial, decision.start_state)
-        learners = self.learners
+        world = self.world
+        observation = world.start_trial(decision.next_trial, decision.start_state)
+        handlers = [learner.handle for learner in self.learners]
+        advance = world.advance
         while True:
-            replies = [learner.handle(observation) for learner in learners]
+            replies = [handle(observation) for handle in handlers]
             if observation.trial_end:
                 return replies
-            observation = self.world.advance(replies)
+            observation = advance(replies)
 
     def run(self, progress: ProgressCallback | None = None, optimum: TeamOptimum | None = None,
             compute_optimum: bool = True) -> RunResult:

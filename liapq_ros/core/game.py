@@ -228,6 +228,11 @@ class GridGame:
         n = len(current)
         end = list(proposed)
         collided = [False] * n
+        if n == 2:
+            # The common case of two robots without a conflict, decided at once.
+            a, b = end
+            if a != b and not (a == current[1] and b == current[0]):
+                return end, collided
         while True:
             # Conflicts are found on all pairs at once, then every conflicting robot reverts.
             conflict = [False] * n
@@ -251,9 +256,12 @@ class GridGame:
         """Next state and rewards for given actions and per-robot success flags."""
         if state == self.terminal_state:
             return state, (0.0,) * self.num_robots
-        current = self.robot_cells(state)
-        moves = self._move_lists
-        proposed = [moves[c][a] if ok else c for c, a, ok in zip(current, actions, successes)]
+        num_cells, moves = self.width * self.height, self._move_lists
+        current, proposed = [], []
+        for a, ok in zip(actions, successes):         # robot_cells(state), inlined
+            state, c = divmod(state, num_cells)
+            current.append(c)
+            proposed.append(moves[c][a] if ok else c)
         end, collided = self.resolve(current, proposed)
         collision_reward, step_reward = self.collision_reward, self.step_reward
         rewards = tuple(collision_reward if hit else step_reward for hit in collided)

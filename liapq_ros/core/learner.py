@@ -18,18 +18,23 @@ Speed (the results are bit for bit those of the plain formulas, which a fingerpr
 whole runs checks: ``benchmarks/fingerprint_core.py``):
 
 * Derived values are cached and dropped when their inputs change: per record the
-  whole-window utilities U_j(Pi_hat(s), .) and the labeling summary (both reset by
-  :meth:`AdaptivePlayQLearner.observe`); per own cell the values of states without a
-  record; per LIAPQ learner the Tr-reachable set from s0, searched again only when a
-  state on it changed or got labeled.
+  whole-window utilities U_j(Pi_hat(s), .), the greedy action with its Tr-successors and
+  the labeling summary (all reset by :meth:`AdaptivePlayQLearner.observe`); per own cell
+  the values of states without a record; per LIAPQ learner the unsolved states reachable
+  from s0 through Tr (:class:`ReachableStates`, updated from the states that changed
+  instead of searched after every trial).
 * Scalar arithmetic on the 4 action values runs on Python floats in the order of
   operations of the numpy expressions, which gives identical IEEE results; products
   Q @ Pi_hat stay numpy (BLAS may sum in another order than a Python loop would).
+* The hot paths inline a few small methods (marked "inlined" with the method's name);
+  the methods stay the reference.
 """
 
 from __future__ import annotations
 
+import heapq
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -84,7 +89,7 @@ class StateRecord:
     """Everything agent j has learned in one joint state s."""
 
     __slots__ = ("q", "updates", "total_updates", "history", "new_successor_probability", "transitions",
-                 "summary", "utilities")
+                 "summary", "utilities", "greedy_successors")
 
     def __init__(self, initial_q: np.ndarray, memory: int):
         self.q = initial_q.copy()                                   # Q_j(s, a_j, a_-j)
@@ -96,10 +101,10 @@ class StateRecord:
         self.transitions: list[dict[int, set[int]]] = [{} for _ in range(NUM_ACTIONS)]
         self.summary: "LabelingSummary | None" = None               # cache, reset on change
         self.utilities: list[float] | None = None                   # cache of U_j(Pi_hat(s), .), reset on change
+        self.greedy_successors: tuple[int, tuple[int, ...]] | None = None  # cache: (BR_j, Tr-successors)
 
 
-@dataclass(frozen=True, slots=True)
-class LabelingSummary:
+class LabelingSummary(NamedTuple):
     """What Definition 1 needs of one state, cached until the state changes."""
 
     greedy_action: int
@@ -152,6 +157,9 @@ class AdaptivePlayQLearner:
         self._sample_size = config.sample_size
         self._exploration = config.exploration
         self._smoothing = config.smoothing
+        # alpha0 * tau / (tau + n) of SearchThenConverge, with alpha0 * tau computed first as there
+        self._alpha_numerator = self.learning_rate.initial * self.learning_rate.decay
+        self._alpha_decay = self.learning_rate.decay
         # States without a record hold the initial Q of the own cell: their utilities are
         # per cell. Evaluation uses the mean over a_-j (the empty window's distribution);
         # acting uses the product with the uniform distribution, as AdaptivePlay.select does.
@@ -214,8 +222,10 @@ class AdaptivePlayQLearner:
         record = self.records.get(state)
         if record is None:
             utilities = self._unlearned_play_utilities[(state // self._cell_weight) % self._cells]
-        elif len(record.history) <= self._sample_size:
-            utilities = self.utilities(state)
+        elif len(record.history.window) <= self._sample_size:
+            utilities = record.utilities                           # self.utilities(state), inlined
+            if utilities is None:
+                utilities = record.utilities = (record.q @ record.history.distribution()).tolist()
         else:
             sample = self.strategy.draw_sample(record.history, self.num_other_actions, rng)
             utilities = (record.q @ sample).tolist()
@@ -227,25 +237,32 @@ class AdaptivePlayQLearner:
         record = records.get(state)
         if record is None:
             record = records[state] = StateRecord(self.initial_q(state), self._memory)
-        own, others = self.split_action(joint_action)
+        w = self._robot_weight                       # self.split_action(joint_action), inlined
+        own = (joint_action // w) % NUM_ACTIONS
+        others = joint_action % w + (joint_action // (w * NUM_ACTIONS)) * w
         record.history.record(others)
         record.utilities = None          # the window changed (s' may be s)
         if next_state == self._terminal:
             target = reward
         else:
-            target = reward + self._discount * max(self.utilities(next_state))
+            next_record = records.get(next_state)                 # self.utilities(s'), inlined
+            if next_record is None:
+                next_utilities = self._unlearned_utilities[(next_state // self._cell_weight) % self._cells]
+            else:
+                next_utilities = next_record.utilities
+                if next_utilities is None:
+                    next_utilities = next_record.utilities = \
+                        (next_record.q @ next_record.history.distribution()).tolist()
+            target = reward + self._discount * max(next_utilities)
         # Python floats and ints (``item``): the same IEEE arithmetic as on numpy scalars.
         q, updates = record.q, record.updates
         n = updates.item(own, others)
-        alpha = self.learning_rate(n)
+        alpha = self._alpha_numerator / (self._alpha_decay + n)     # self.learning_rate(n), inlined
         q[own, others] = (1.0 - alpha) * q.item(own, others) + alpha * target
         updates[own, others] = n + 1
         record.total_updates += 1
         record.utilities = None
-        self._observe_successor(record, own, others, next_state)
-        self.stats.iterations += 1
-
-    def _observe_successor(self, record: StateRecord, own: int, others: int, next_state: int) -> None:
+        # The observed transition and Pr_j(Z | s, a_j) <- (1 - mu) Pr + mu [s' is new for (s, a_j)].
         successors = record.transitions[own]
         seen = successors.get(next_state)
         is_new = seen is None
@@ -255,7 +272,10 @@ class AdaptivePlayQLearner:
         mu = self._smoothing
         pr = record.new_successor_probability
         pr[own] = (1.0 - mu) * pr.item(own) + mu * is_new
-        record.summary = None
+        record.summary = record.greedy_successors = None
+        self.stats.iterations += 1
+        if self.labeled:
+            self._reachable.changed_states.add(state)     # LIAPQ keeps the reachable set up to date
 
     # ----------------------------------------------------------------------------------
     # The lock-step protocol (see protocol.py); identical in both modes
@@ -279,11 +299,12 @@ class AdaptivePlayQLearner:
 
     def end_trial(self, trial: int) -> TrialReport:
         """End-of-trial bookkeeping; LIAPQ adds the labeling and the next start proposal."""
-        self.stats.trials += 1
+        stats = self.stats
+        stats.trials += 1
         proposal, updates = self.propose_start_state()
-        return TrialReport(trial=trial, robot=self.robot, steps=self.stats.trial_steps,
-                           iterations=self.stats.iterations, start_state_solved=self.start_state_solved,
-                           proposal=proposal, proposal_updates=updates, solved_states=self.num_solved,
+        return TrialReport(trial=trial, robot=self.robot, steps=stats.trial_steps, iterations=stats.iterations,
+                           start_state_solved=self.start_state_solved, proposal=proposal,
+                           proposal_updates=updates, solved_states=self.num_solved,
                            known_states=len(self.records))
 
     # Unlabeled learners: no solved states, every trial from s0.
@@ -344,10 +365,6 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
     def num_solved(self) -> int:
         return len(self.solved)
 
-    def observe(self, state: int, joint_action: int, reward: float, next_state: int) -> None:
-        super().observe(state, joint_action, reward, next_state)
-        self._changed_states.add(state)      # for the cached reachable set
-
     def action_bounds(self, state: int) -> tuple[np.ndarray, np.ndarray]:
         """(upper, lower) action values of every a_j in ``state``."""
         utilities = self.expected_utilities(state)
@@ -371,9 +388,29 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
             summary = record.summary = self._compute_summary(state, record)
         return summary
 
+    def _greedy_successors(self, record: StateRecord) -> tuple[int, tuple[int, ...]]:
+        """(BR_j, the s' with Tr(s, BR_j, s', delta) = 1) of a state with a record, cached.
+
+        The searches over Tr need only this part of the summary.
+        """
+        cached = record.greedy_successors
+        if cached is None:
+            utilities = record.utilities
+            if utilities is None:
+                utilities = record.utilities = (record.q @ record.history.distribution()).tolist()
+            best = greedy(utilities)
+            frequent = record.history.frequent(self.config.delta)     # Pi_hat(a_-j) >= delta
+            successors = tuple(nxt for nxt, others in record.transitions[best].items()
+                               if not frequent.isdisjoint(others))
+            cached = record.greedy_successors = (best, successors)
+        return cached
+
     def _compute_summary(self, state: int, record: StateRecord | None) -> LabelingSummary:
         utilities = self.utilities(state)
-        best = greedy(utilities)
+        if record is None:
+            best, successors = greedy(utilities), ()
+        else:
+            best, successors = self._greedy_successors(record)
         pr = _ALL_NEW if record is None else record.new_successor_probability.tolist()
         relaxed = self._relaxation_rows[(state // self._cell_weight) % self._cells]
         # upper and lower as in action_bounds, term by term in the same order of operations
@@ -383,19 +420,24 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         lower_best = (1.0 - p) * utilities[best] + p * self.lowest_utility
         eps = self.config.epsilon
         converged = lower_best + eps / 2.0 >= upper_max - eps / 2.0
-        if record is None:
-            return LabelingSummary(best, converged, ())
-        frequent = record.history.frequent(self.config.delta)     # Pi_hat(a_-j) >= delta
-        successors = tuple(nxt for nxt, others in record.transitions[best].items()
-                           if any(frequent[o] for o in others))
         return LabelingSummary(best, converged, successors)
 
     def converged(self, state: int) -> bool:
         return self.summary(state).converged
 
     def tr_successors(self, state: int) -> tuple[int, ...]:
-        """The s' with Tr(s, BR_j(Pi_hat_-j(s)), s', delta) = 1."""
-        return self.summary(state).successors
+        """The s' with Tr(s, BR_j(Pi_hat_-j(s)), s', delta) = 1: ``summary(state).successors``.
+
+        Computed without deciding Converged(s) (the searches over Tr need only this); an
+        instance whose ``summary`` is replaced (tests) is followed.
+        """
+        if "summary" in self.__dict__:
+            return self.summary(state).successors
+        record = self.records.get(state)
+        if record is None:
+            return ()
+        cached = record.greedy_successors
+        return (cached if cached is not None else self._greedy_successors(record))[1]
 
     def check_solved(self, state: int) -> bool:
         """Algorithm 1: depth-first over Tr-successors, stopping at the first unconverged state.
@@ -437,71 +479,33 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         return super().end_trial(trial)
 
     # ----------------------------------------------------------------------------------
-    # The states reachable from s0 through Tr, cached between trials
+    # The states reachable from s0 through Tr (the next start state is chosen among them)
     # ----------------------------------------------------------------------------------
     def invalidate_reachable(self) -> None:
-        """Forget the cached reachable set (call after changing records or labels by hand)."""
-        self._reach_order: list[int] | None = None
-        self._reach_expanded: dict[int, tuple[int, ...]] = {}
-        self._reach_solved: tuple[int, int] = (0, 0)     # (id, size) of the solved set it saw
-        self._changed_states: set[int] = set()
+        """Forget the maintained reachable set (call after changing records or labels by hand)."""
+        self._reachable = ReachableStates(self)
 
-    def _reachable_is_current(self) -> bool:
-        """Whether a new search would find the cached order again.
+    def _search_reachable(self) -> tuple[list[int], dict[int, tuple[int, ...]]]:
+        """Breadth-first search from s0 over Tr under the current greedy policy.
 
-        The breadth-first search from s0 depends only on the Tr-successors of the states it
-        expands (the unsolved, non-terminal ones) and on which of them are solved. A state's
-        successors change only when its record does (``observe``: ``_changed_states``) and
-        labels are only ever added, so it suffices to look at the expanded states that
-        changed and, when the solved set grew, at whether an expanded state got labeled.
+        Returns the states in search order and the expanded ones (unsolved, non-terminal:
+        the search does not continue past solved or terminal states) with their successors.
         """
-        if self._reach_order is None:
-            return False
-        solved, expanded = self.solved, self._reach_expanded
-        solved_id, solved_size = self._reach_solved
-        if id(solved) != solved_id or len(solved) < solved_size:
-            return False
-        if len(solved) != solved_size:
-            if not solved.isdisjoint(expanded):
-                return False
-            self._reach_solved = (solved_id, len(solved))
-        changed = self._changed_states
-        for state in changed:
-            successors = expanded.get(state)
-            if successors is not None and self.summary(state).successors != successors:
-                return False
-        changed.clear()
-        return True
-
-    def _search_reachable(self) -> None:
-        """Breadth-first search from s0 over Tr under the current greedy policy."""
         start = self.game.start_state
         order, seen, expanded = [start], {start}, {}
-        solved, terminal, records = self.solved, self._terminal, self.records
+        solved, terminal = self.solved, self._terminal
         k = 0
         while k < len(order):
             s = order[k]
             k += 1
             if s in solved or s == terminal:
                 continue
-            record = records.get(s)
-            summary = None if record is None else record.summary     # self.summary(s), inlined
-            if summary is None:
-                summary = self.summary(s)
-            successors = expanded[s] = summary.successors
+            successors = expanded[s] = self.tr_successors(s)
             for nxt in successors:
                 if nxt not in seen:
                     seen.add(nxt)
                     order.append(nxt)
-        self._reach_order, self._reach_expanded = order, expanded
-        self._reach_solved = (id(solved), len(solved))
-        self._changed_states.clear()
-
-    def _reachable_unsolved(self) -> dict[int, tuple[int, ...]]:
-        """The unsolved, non-terminal reachable states (in search order) with their Tr-successors."""
-        if not self._reachable_is_current():
-            self._search_reachable()
-        return self._reach_expanded
+        return order, expanded
 
     def reachable_states(self) -> list[int]:
         """Joint states reachable from s0 through Tr under the current greedy policy.
@@ -509,22 +513,177 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         The search does not continue past solved or terminal states (their Tr-successors
         were solved when they were labeled).
         """
-        if not self._reachable_is_current():
-            self._search_reachable()
-        return list(self._reach_order)
+        return self._search_reachable()[0]
 
     def propose_start_state(self) -> tuple[int, int]:
         """The least-updated unsolved state reachable from s0 (ties: lowest index), or none."""
         if self.start_state_solved:
             return NO_STATE, 0
-        best, best_updates = NO_STATE, -1      # s0 itself is reachable and unsolved
-        records = self.records
-        for state in self._reachable_unsolved():
+        return self._reachable.least_updated()
+
+
+class ReachableStates:
+    """The unsolved joint states reachable from s0 through Tr, kept up to date between trials.
+
+    This is the set :meth:`LabeledAdaptivePlayQLearner.reachable_states` would search,
+    maintained incrementally because a new search after every trial costs more than the
+    trial itself. The graph: every *expanded* state (reached, unsolved, non-terminal) has
+    edges to its Tr-successors under its greedy action; solved and terminal states are
+    leaves. Between two trials the edges change only at the states the learner updated
+    (``changed_states``, filled by ``observe``) and at the states that got labeled (labels are
+    only ever added). :meth:`update` applies those changes:
+
+    * added edges: search forward from their new targets;
+    * removed edges (and states that became leaves): every state that may have lost its
+      path from s0 is reachable from a removed edge's target through the old edges (the
+      set A). The states outside A keep their old paths. A is taken out, and a state of A
+      comes back if s0 is in it or if some expanded state outside A (its predecessors
+      are kept in ``predecessors``) still has an edge to it, with a forward search from
+      those.
+
+    The least-updated expanded state comes from a heap of (updates, state) entries with
+    stale entries dropped when they reach the top, so the proposal is the same as the
+    minimum over (updates, state) of the searched set.
+    """
+
+    def __init__(self, learner: "LabeledAdaptivePlayQLearner"):
+        self.learner = learner
+        self.expanded: dict[int, tuple[int, ...]] | None = None   # None: search from scratch
+        self.reached: set[int] = set()
+        self.predecessors: dict[int, set[int]] = {}     # state -> expanded states with an edge to it
+        self.heap: list[tuple[int, int]] = []
+        self.changed_states: set[int] = set()
+        self.solved_id, self.solved_size = 0, 0
+
+    # -- queries ---------------------------------------------------------------------------
+    def least_updated(self) -> tuple[int, int]:
+        """(state, updates) of the least-updated expanded state, ties to the lowest index."""
+        self.update()
+        expanded, heap, updates = self.expanded, self.heap, self._updates
+        while heap:
+            count, state = heap[0]
+            if state in expanded and updates(state) == count:
+                return state, count
+            heapq.heappop(heap)
+        return NO_STATE, 0      # not reached: s0 is expanded while it is unsolved
+
+    def _updates(self, state: int) -> int:
+        record = self.learner.records.get(state)
+        return 0 if record is None else record.total_updates
+
+    # -- maintenance -----------------------------------------------------------------------
+    def rebuild(self) -> None:
+        learner = self.learner
+        order, expanded = learner._search_reachable()
+        predecessors: dict[int, set[int]] = {}
+        for state, successors in expanded.items():
+            for nxt in successors:
+                predecessors.setdefault(nxt, set()).add(state)
+        self.expanded, self.reached, self.predecessors = expanded, set(order), predecessors
+        self._rebuild_heap()
+        self.changed_states.clear()
+        self.solved_id, self.solved_size = id(learner.solved), len(learner.solved)
+
+    def _rebuild_heap(self) -> None:
+        updates = self._updates
+        self.heap = [(updates(state), state) for state in self.expanded]
+        heapq.heapify(self.heap)
+
+    def update(self) -> None:
+        """Bring the reachable set up to date with the changed states and the new labels."""
+        learner = self.learner
+        solved, expanded = learner.solved, self.expanded
+        if (expanded is None or id(solved) != self.solved_id or len(solved) < self.solved_size
+                or "summary" in learner.__dict__ or "tr_successors" in learner.__dict__):
+            self.rebuild()      # first use, labels replaced, or Tr replaced on the instance (tests)
+            return
+        heap, records = self.heap, learner.records
+        # (state, old successors, new successors); a newly solved state has none left.
+        changes: list[tuple[int, tuple[int, ...], tuple[int, ...]]] = []
+        if len(solved) != self.solved_size:
+            changes.extend((s, expanded[s], ()) for s in solved.intersection(expanded))
+            self.solved_size = len(solved)
+        for state in self.changed_states:
+            old = expanded.get(state)
+            if old is None:
+                continue        # not reached (or a leaf): its edges are not followed
             record = records.get(state)
-            updates = 0 if record is None else record.total_updates
-            if best_updates < 0 or updates < best_updates or (updates == best_updates and state < best):
-                best, best_updates = state, updates
-        return best, best_updates
+            heapq.heappush(heap, (0 if record is None else record.total_updates, state))
+            if state in solved:
+                continue        # in ``changes`` already
+            new = learner.tr_successors(state)
+            if new != old:
+                changes.append((state, old, new))
+        self.changed_states.clear()
+        if not changes:
+            return
+        removed: list[int] = []
+        added: list[tuple[int, int]] = []
+        for state, old, new in changes:
+            removed.extend(t for t in old if t not in new)
+            added.extend((state, t) for t in new if t not in old)
+        lost = self._closure(removed) if removed else set()      # the set A, over the old edges
+        predecessors = self.predecessors
+        for state, old, new in changes:
+            for t in old:
+                if t not in new:
+                    predecessors[t].discard(state)
+            for t in new:
+                if t not in old:
+                    predecessors.setdefault(t, set()).add(state)
+            if state in solved:
+                del expanded[state]
+            else:
+                expanded[state] = new
+        reached = self.reached
+        for state in lost:
+            reached.discard(state)
+            successors = expanded.pop(state, None)
+            if successors is not None:
+                for t in successors:
+                    predecessors[t].discard(state)
+        start = learner.game.start_state
+        frontier = [state for state in lost if state == start or predecessors.get(state)]
+        frontier.extend(t for state, t in added if t not in reached and state in expanded)
+        self._search_from(frontier)
+        for state in lost:
+            if state not in reached and not predecessors.get(state, True):
+                del predecessors[state]
+        if len(heap) > 4 * len(expanded) + 64:
+            self._rebuild_heap()
+
+    def _closure(self, sources: list[int]) -> set[int]:
+        """The states reachable from ``sources`` through the current (old) edges."""
+        expanded = self.expanded
+        closure: set[int] = set()
+        stack = list(sources)
+        while stack:
+            state = stack.pop()
+            if state not in closure:
+                closure.add(state)
+                stack.extend(expanded.get(state, ()))
+        return closure
+
+    def _search_from(self, frontier: list[int]) -> None:
+        """Add the states reachable from ``frontier`` that are not reached yet."""
+        learner = self.learner
+        solved, terminal = learner.solved, learner._terminal
+        expanded, reached, predecessors, heap = self.expanded, self.reached, self.predecessors, self.heap
+        updates = self._updates
+        stack = frontier
+        while stack:
+            state = stack.pop()
+            if state in reached:
+                continue
+            reached.add(state)
+            if state in solved or state == terminal:
+                continue
+            successors = expanded[state] = learner.tr_successors(state)
+            heapq.heappush(heap, (updates(state), state))
+            for t in successors:
+                predecessors.setdefault(t, set()).add(state)
+                if t not in reached:
+                    stack.append(t)
 
 
 #: Pr_j(Z | s, a_j) of a state without a record: every successor is still new.

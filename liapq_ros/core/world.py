@@ -47,7 +47,10 @@ class WorldSimulation:
             raise RuntimeError("advance() after the trial ended; call start_trial() first")
         game = self.game
         self.step += 1
-        if all(reply.in_solved_state for reply in replies):
+        for reply in replies:
+            if not reply.in_solved_state:
+                break
+        else:                                   # every robot stands in a state it has solved
             self.trial_over = True
             zeros = (0.0,) * game.num_robots
             return StepObservation(self.trial, self.step, self.state, NO_ACTION, zeros, self.state,

@@ -1,0 +1,159 @@
+#!/usr/bin/env python3
+"""Fingerprints of in-process learning runs, to check that an optimization changes nothing.
+
+Runs :class:`liapq_ros.core.engine.Engine` on a fixed set of scenarios and prints one
+SHA-256 per scenario over everything a learning run produces:
+
+* every :class:`TrialRecord` (trial, start_state, length, iterations, solved_states,
+  start_state_solved);
+* for each learner, every state record sorted by joint state (``q.tobytes()``, the update
+  counts, the history window H_j(s), Pr_j(Z | s, a_j) and the observed transitions, in
+  their insertion order), the solved set, and the learner's generator state;
+* the world's generator state.
+
+The time printed is the CPU time of the trial loop (up to the last trial's end), without the final
+evaluation of the learned policy.
+
+Usage::
+
+    PYTHONPATH=. python benchmarks/fingerprint_core.py                # print the hashes
+    PYTHONPATH=. python benchmarks/fingerprint_core.py --save FILE    # ... and save them
+    PYTHONPATH=. python benchmarks/fingerprint_core.py --check FILE   # compare, exit 1 on change
+
+Scenarios (seed 1 everywhere, the paper's parameters otherwise):
+
+* ``paper_liapq``: 8 x 8, robot 0 (0,0)->(7,4), robot 1 (7,0)->(0,4), p = 0.99, LIAPQ, 3000 trials
+* ``paper_iapq`` / ``paper_apq``: the same with IAPQ / APQ, 500 trials
+* ``paper_p08_liapq``: p = 0.8, LIAPQ, 2000 trials
+* ``three_6x6_liapq``: 6 x 6, robots (0,0)->(5,3), (5,0)->(0,3), (0,5)->(5,5), LIAPQ, 300 trials
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+import time
+from pathlib import Path
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from liapq_ros.core.engine import Engine, RunConfig  # noqa: E402
+from liapq_ros.core.game import GridGame  # noqa: E402
+from liapq_ros.core.learner import LearnerConfig  # noqa: E402
+from liapq_ros.core.referee import Budget  # noqa: E402
+
+PAPER_STARTS = ((0, 0), (7, 0))
+PAPER_GOALS = ((7, 4), (0, 4))
+
+
+def scenarios() -> dict[str, tuple[GridGame, str, int]]:
+    """name -> (game, algorithm, trials)."""
+    paper = GridGame(8, 8, PAPER_STARTS, PAPER_GOALS, success_probability=0.99)
+    paper_08 = GridGame(8, 8, PAPER_STARTS, PAPER_GOALS, success_probability=0.8)
+    three = GridGame(6, 6, ((0, 0), (5, 0), (0, 5)), ((5, 3), (0, 3), (5, 5)), success_probability=0.99)
+    return {
+        "paper_liapq": (paper, "liapq", 3000),
+        "paper_iapq": (paper, "iapq", 500),
+        "paper_apq": (paper, "apq", 500),
+        "paper_p08_liapq": (paper_08, "liapq", 2000),
+        "three_6x6_liapq": (three, "liapq", 300),
+    }
+
+
+def make_engine(game: GridGame, algorithm: str, trials: int, seed: int = 1) -> Engine:
+    learners = tuple(LearnerConfig(j, algorithm=algorithm, seed=seed) for j in range(game.num_robots))
+    return Engine(RunConfig(game, learners, world_seed=seed, budget=Budget(max_trials=trials)))
+
+
+def _feed(h, *parts) -> None:
+    for part in parts:
+        if isinstance(part, (bytes, bytearray)):
+            h.update(part)
+        else:
+            h.update(repr(part).encode())
+        h.update(b"|")
+
+
+def fingerprint(engine: Engine) -> str:
+    """SHA-256 over the run's trial records, every learner's tables and the generators."""
+    h = hashlib.sha256()
+    for r in engine.referee.records:
+        _feed(h, "trial", r.trial, r.start_state, r.length, r.iterations, tuple(r.solved_states),
+              tuple(bool(s) for s in r.start_state_solved))
+    for learner in engine.learners:
+        _feed(h, "learner", learner.robot, len(learner.records))
+        for state in sorted(learner.records):
+            rec = learner.records[state]
+            _feed(h, "state", state, rec.q.dtype.str, rec.q.shape, rec.q.tobytes(),
+                  rec.updates.astype("int64").tobytes(), int(rec.total_updates),
+                  tuple(rec.history.window), rec.new_successor_probability.tobytes(),
+                  [[(nxt, tuple(sorted(others))) for nxt, others in succ.items()]
+                   for succ in rec.transitions])
+        solved = getattr(learner, "solved", set())
+        _feed(h, "solved", tuple(sorted(solved)))
+        _feed(h, "rng", json.dumps(learner.rng.bit_generator.state, sort_keys=True, default=str))
+    _feed(h, "world_rng", json.dumps(engine.world.rng.bit_generator.state, sort_keys=True, default=str))
+    return h.hexdigest()
+
+
+def run_learning_only(engine: Engine) -> None:
+    """The trial loop of :meth:`Engine.run` without the final policy evaluation.
+
+    The evaluation only reads the learners' tables, so the fingerprint is the same; it is
+    skipped because the exact evaluation of a policy that never arrives (APQ) is slow.
+    """
+    referee = engine.referee
+    decision = referee.first_trial()
+    while decision.halt_reason is None:
+        reports = engine.run_trial(decision)
+        decision = referee.decide(reports, 0.0)
+
+
+def run_scenario(game: GridGame, algorithm: str, trials: int,
+                 learning_only: bool = False) -> tuple[str, int, float]:
+    """(hash, learning iterations, seconds spent in the trials) of one scenario."""
+    engine = make_engine(game, algorithm, trials)
+    marks = [time.process_time()]
+    if learning_only:
+        run_learning_only(engine)
+        marks.append(time.process_time())
+    else:
+        engine.run(progress=lambda referee, reports: marks.append(time.process_time()), compute_optimum=False)
+    return fingerprint(engine), engine.referee.iterations, marks[-1] - marks[0]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--save", type=Path, help="write the hashes to this JSON file")
+    parser.add_argument("--check", type=Path, help="compare against the hashes in this JSON file")
+    parser.add_argument("--only", nargs="*", help="run only these scenarios")
+    parser.add_argument("--learning-only", action="store_true",
+                        help="drive the trial loop directly, without Engine.run's final evaluation")
+    args = parser.parse_args(argv)
+    expected = json.loads(args.check.read_text()) if args.check else {}
+    hashes, changed = {}, []
+    for name, (game, algorithm, trials) in scenarios().items():
+        if args.only and name not in args.only:
+            continue
+        digest, iterations, seconds = run_scenario(game, algorithm, trials, args.learning_only)
+        hashes[name] = digest
+        status = ""
+        if name in expected:
+            status = "  same" if expected[name] == digest else "  CHANGED"
+            if expected[name] != digest:
+                changed.append(name)
+        print(f"{name:18s} {digest}  {iterations:8d} it  {seconds:7.2f} s  "
+              f"{iterations / seconds:8.0f} it/s{status}", flush=True)
+    if args.save:
+        args.save.write_text(json.dumps(hashes, indent=2) + "\n")
+    if changed:
+        print("fingerprints changed:", ", ".join(changed))
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
