@@ -57,7 +57,9 @@ def quantiles(values: Sequence[float], qs=(25, 50, 75)) -> list[float]:
                      dtype=float)
     if arr.size == 0:
         return [math.nan] * len(qs)
-    return [float(np.percentile(arr, q)) for q in qs]
+    with np.errstate(invalid="ignore"):   # inf (a policy that never arrives) - inf
+        out = [float(np.percentile(arr, q)) for q in qs]
+    return [math.inf if math.isnan(v) else v for v in out]
 
 
 def is_good(checkpoint: Checkpoint) -> bool:
@@ -175,6 +177,8 @@ def quality_match(liapq: Sequence[RunOutcome], iapq: Sequence[RunOutcome]) -> li
     iapq_by_seed = by_seed(iapq)
     rows = []
     for run in sorted(liapq, key=lambda r: r.spec.seed):
+        if not run.halted:       # a capped LIAPQ run has no halt to compare
+            continue
         other = iapq_by_seed.get(run.spec.seed)
         if other is None or not other.checkpoints:
             continue
@@ -218,3 +222,49 @@ def fmt(value: Value | None, digits: int = 0, thousands: bool = True) -> str:
 
 def value_float(value: Value) -> float:
     return math.inf if isinstance(value, Censored) else float(value)
+
+
+def binned_mean_lengths(run: RunOutcome, edges: np.ndarray) -> np.ndarray:
+    """Mean trial length of ``run`` in each bin of trials (NaN where the run has no trial)."""
+    total = np.zeros(len(edges) - 1)
+    count = np.zeros(len(edges) - 1)
+    idx = np.searchsorted(edges, run.rows_trial, side="left") - 1
+    ok = (idx >= 0) & (idx < len(total))
+    np.add.at(total, idx[ok], (run.rows_window_trials * run.rows_window_mean_length)[ok])
+    np.add.at(count, idx[ok], run.rows_window_trials[ok])
+    out = np.full(len(total), np.nan)
+    np.divide(total, count, out=out, where=count > 0)
+    return out
+
+
+@dataclass
+class LengthSettling:
+    first: float        # median trial length over the first bin
+    final: float        # ... over the last 20% of the trials
+    settle_trial: int   # from the start of this bin on, every bin is within tolerance of final
+    trials: int
+
+
+def length_settling(runs: Sequence[RunOutcome], tolerance: float = 0.1, bins: int = 100) -> LengthSettling | None:
+    """When the median (over seeds) trial length of an unlabeled learner stops decreasing."""
+    runs = [r for r in runs if r.rows_trial is not None and r.trials >= bins]
+    if not runs:
+        return None
+    horizon = min(r.trials for r in runs)
+    edges = np.linspace(0, horizon, bins + 1)
+    curves = np.array([binned_mean_lengths(r, edges) for r in runs])
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(curves, axis=0)
+    tail = med[int(0.8 * bins):]
+    final = float(np.nanmean(tail))
+    settle = bins - 1
+    for i in range(bins - 1, -1, -1):
+        if not np.isnan(med[i]) and abs(med[i] - final) <= tolerance:
+            settle = i
+        else:
+            break
+    return LengthSettling(first=float(med[0]), final=final, settle_trial=int(edges[settle]), trials=int(horizon))

@@ -34,13 +34,19 @@ except ImportError:  # pragma: no cover - scipy is optional
     _spsolve = _splu = None
 
 
+#: Above this many joint-model entries the referee's evaluator (which explores only the
+#: states the policy reaches) is used instead of building the whole joint model.
+FAST_MODEL_ENTRIES = min(MAX_MODEL_ENTRIES, 10_000_000)
+
+
 class FastPolicyEvaluator:
     """Exact V^pi(s0), expected steps and reach probability of the learners' greedy policy."""
 
-    def __init__(self, game: GridGame):
+    def __init__(self, game: GridGame, use_sparse: bool | None = None):
         self.game = game
+        self.use_sparse = (_sparse is not None) if use_sparse is None else (use_sparse and _sparse is not None)
         entries = game.num_joint_states * game.num_joint_actions * 2 ** game.num_robots
-        self.feasible = entries <= MAX_MODEL_ENTRIES
+        self.feasible = entries <= FAST_MODEL_ENTRIES
         if not self.feasible:
             return
         model = game.joint_model()
@@ -92,7 +98,7 @@ class FastPolicyEvaluator:
         reward = self.reward[states, actions] @ self.probability     # expected team reward
         n_states = states.size
         t = int(index[terminal])
-        solver = _solve_sparse if _sparse is not None else _solve_iterative
+        solver = _solve_sparse if self.use_sparse else _solve_iterative
         value, steps, reach = solver(nxt, self.probability, reward, game.discount, t)
         return PolicyEvaluation(value, steps, reach, n_states)
 

@@ -9,7 +9,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .analysis import GOOD_REACH, SettingStats
+from .analysis import GOOD_REACH, SettingStats, binned_mean_lengths
 from .runs import RunOutcome
 
 
@@ -42,16 +42,15 @@ def _save(fig, path: Path) -> None:
     tmp.replace(path)
 
 
-def binned_lengths(run: RunOutcome, edges: np.ndarray) -> np.ndarray:
-    """Mean trial length of ``run`` in each bin of trials (NaN where the run has no trial)."""
-    total = np.zeros(len(edges) - 1)
-    count = np.zeros(len(edges) - 1)
-    idx = np.searchsorted(edges, run.rows_trial, side="left") - 1
-    ok = (idx >= 0) & (idx < len(total))
-    np.add.at(total, idx[ok], (run.rows_window_trials * run.rows_window_mean_length)[ok])
-    np.add.at(count, idx[ok], run.rows_window_trials[ok])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+def _plain_minor(ax) -> None:
+    """No labels on minor ticks of log axes (they crowd short ranges)."""
+    from matplotlib.ticker import NullFormatter
+
+    ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.yaxis.set_minor_formatter(NullFormatter())
+
+
+binned_lengths = binned_mean_lengths
 
 
 def cumulative_at(run: RunOutcome, points: np.ndarray) -> np.ndarray:
@@ -200,6 +199,7 @@ def sweep_figure(path: Path, rows: Sequence[dict]) -> None:
     ax.set_xticks(range(len(variants)))
     ax.set_xticklabels(variants, rotation=0)
     ax.set_yscale("log")
+    _plain_minor(ax)
     ax.set_ylabel("LIAPQ trials to halt (hollow: hit the cap)")
     ax.set_title("sensitivity to the ambiguous readings (one factor at a time; bar = median over seeds)")
     ax.legend(fontsize=8, loc="upper left")
@@ -233,6 +233,7 @@ def scale_figure(path: Path, rows: Sequence[dict]) -> None:
                            edgecolors="red", marker=marker, s=40, zorder=3)
         ax.set_xscale("log")
         ax.set_yscale("log")
+        _plain_minor(ax)
         ax.set_xlabel("joint states |S|")
         ax.set_title(ylabel, fontsize=9)
     axes[0].legend(fontsize=8)

@@ -177,6 +177,10 @@ def checkpoint_schedule(first: int, per_decade: int, last: int) -> list[int]:
 
 _OPTIMA: dict[tuple, TeamOptimum | None] = {}
 
+#: V* is computed by exact value iteration up to this many joint-model entries (the 8 x 8
+#: paper game has 262,144; a 6 x 6 grid with three robots 23.9 million, too slow here).
+OPTIMUM_MODEL_ENTRIES = min(MAX_MODEL_ENTRIES, 10_000_000)
+
 
 def team_optimum(game: GridGame) -> TeamOptimum | None:
     """V* by exact value iteration (cached per process), None when the model is too large."""
@@ -184,7 +188,7 @@ def team_optimum(game: GridGame) -> TeamOptimum | None:
            game.collision_reward, game.discount)
     if key not in _OPTIMA:
         entries = game.num_joint_states * game.num_joint_actions * 2 ** game.num_robots
-        _OPTIMA[key] = solve_team_optimum(game) if entries <= MAX_MODEL_ENTRIES else None
+        _OPTIMA[key] = solve_team_optimum(game) if entries <= OPTIMUM_MODEL_ENTRIES else None
     return _OPTIMA[key]
 
 

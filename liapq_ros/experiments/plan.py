@@ -1,0 +1,180 @@
+"""Which runs ``liapq reproduce`` makes: the figures, the side studies, their budgets.
+
+Every budget is here, in one place, and the report prints them. ``quick`` keeps the same
+structure with 3 seeds, small budgets and fewer settings, so that it finishes in a couple
+of minutes (CI and a first look); its numbers are not a reproduction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from .runs import RunSpec, with_seed
+
+P_FIGURE = {"2": 0.99, "3": 0.8}
+EPSILONS = (0.1, 0.01)
+
+#: The defaults of the ambiguous readings (SPEC section 5) and the one-factor-at-a-time
+#: alternatives of the sensitivity sweep: (parameter, label, alternative values).
+DEFAULTS = {"learning_rate_decay": 2.0, "smoothing": 0.1, "discount": 0.9, "learning_rate": 0.5}
+SWEEP_FACTORS = (
+    ("learning_rate_decay", "τ", (20.0, 200.0)),
+    ("smoothing", "μ", (0.01,)),
+    ("discount", "γ", (0.8, 0.95)),
+    ("learning_rate", "α0", (0.05,)),
+)
+
+
+@dataclass(frozen=True)
+class Plan:
+    quick: bool
+    probabilities: tuple[float, ...]
+    seeds: tuple[int, ...]
+    iapq_trials: int                 # IAPQ's trial budget (it has no stopping rule)
+    liapq_max_trials: int            # a safety cap on LIAPQ (reported when hit)
+    liapq_max_iterations: int
+    apq_seeds: tuple[int, ...]
+    apq_max_iterations: int          # APQ and its IAPQ comparison share the figures' IAPQ runs
+    iql_seeds: tuple[int, ...]
+    iql_trials: int
+    sweep_seeds: tuple[int, ...]
+    sweep_variants: tuple[tuple[str, str, float], ...]   # (parameter, label, value)
+    sweep_iapq_trials: int
+    sweep_liapq_max_trials: int
+    sweep_epsilons_p08: tuple[float, ...]  # LIAPQ epsilons of the sweep at p = 0.8
+    scale_cases: tuple[tuple[int, int, int], ...]      # (width, height, robots)
+    scale_seeds: tuple[int, ...]
+    scale_max_trials: int
+    scale_max_iterations: int
+    scale_max_wall_time: float
+    checkpoints_per_decade: int
+    scale_max_iterations_3: int = 0   # the iteration cap of the three-robot scale runs
+    sweep_liapq_max_iterations: int = 0
+    scale_seeds_large: tuple[int, ...] = ()   # seeds of the scale cases above 8 x 8 or with 3 robots
+    width: int = 8                    # the figures' scenario (quick: a 4 x 4 version)
+    height: int = 8
+    starts: tuple[tuple[int, int], ...] = ((0, 0), (7, 0))
+    goals: tuple[tuple[int, int], ...] = ((7, 4), (0, 4))
+
+    @property
+    def scenario_text(self) -> str:
+        route = ", ".join(f"robot {j} {s} → {g}" for j, (s, g) in enumerate(zip(self.starts, self.goals)))
+        return f"{self.width} × {self.height} grid, no obstacles, {route}"
+
+
+def make_plan(quick: bool, figure: str, seeds: int) -> Plan:
+    probabilities = tuple(P_FIGURE[f] for f in ("2", "3") if figure in (f, "all"))
+    variants = tuple((param, label, value) for param, label, values in SWEEP_FACTORS for value in values)
+    if quick:
+        # The paper's crossing on a 4 x 4 grid, where LIAPQ halts within seconds, so that
+        # every part of the tooling (halts, speed-ups, caps) is exercised.
+        n = max(1, min(seeds, 3))
+        return Plan(
+            quick=True, probabilities=probabilities, seeds=tuple(range(1, n + 1)),
+            iapq_trials=3000, liapq_max_trials=30_000, liapq_max_iterations=60_000,
+            apq_seeds=(1,), apq_max_iterations=15_000, iql_seeds=(1,), iql_trials=3000,
+            sweep_seeds=(1,), sweep_variants=(("learning_rate_decay", "τ", 20.0),), sweep_iapq_trials=1000,
+            sweep_liapq_max_trials=30_000, sweep_epsilons_p08=(0.1,),
+            scale_cases=((4, 4, 2), (5, 5, 2), (4, 4, 3)), scale_seeds=(1,), scale_max_trials=30_000,
+            scale_max_iterations=40_000, scale_max_iterations_3=8_000, scale_max_wall_time=60.0,
+            checkpoints_per_decade=6, sweep_liapq_max_iterations=60_000, width=4, height=4, starts=((0, 0), (3, 0)), goals=((3, 2), (0, 2)))
+    return Plan(
+        quick=False, probabilities=probabilities, seeds=tuple(range(1, max(1, seeds) + 1)),
+        iapq_trials=30_000, liapq_max_trials=1_000_000, liapq_max_iterations=3_000_000,
+        apq_seeds=(1, 2, 3), apq_max_iterations=300_000, iql_seeds=(1, 2, 3), iql_trials=30_000,
+        sweep_seeds=(1, 2, 3), sweep_variants=variants, sweep_iapq_trials=10_000,
+        sweep_liapq_max_trials=1_000_000, sweep_epsilons_p08=(),
+        scale_cases=((4, 4, 2), (6, 6, 2), (8, 8, 2), (12, 12, 2), (16, 16, 2),
+                     (4, 4, 3), (6, 6, 3), (8, 8, 3)),
+        scale_seeds=(1, 2), scale_seeds_large=(1,), scale_max_trials=1_000_000, scale_max_iterations=500_000,
+        scale_max_iterations_3=150_000, scale_max_wall_time=900.0, checkpoints_per_decade=12,
+        sweep_liapq_max_iterations=1_000_000)
+
+
+def paper_spec(group: str, setting: str, algorithm: str, p: float, plan: Plan, **kwargs) -> RunSpec:
+    base = RunSpec(key="", group=group, setting=setting, algorithm=algorithm, seed=0, success_probability=p,
+                   width=plan.width, height=plan.height, starts=plan.starts, goals=plan.goals,
+                   checkpoints_per_decade=plan.checkpoints_per_decade)
+    return replace(base, **kwargs)
+
+
+def p_label(p: float) -> str:
+    return f"p{p:g}"
+
+
+def liapq_name(eps: float) -> str:
+    return f"liapq-eps{eps:g}"
+
+
+def scale_layout(width: int, height: int, robots: int):
+    """Starts and goals of the scale study: the paper's crossing, stretched to the grid;
+    a third robot crosses both paths vertically in the middle column."""
+    gy = height // 2
+    starts = [(0, 0), (width - 1, 0)]
+    goals = [(width - 1, gy), (0, gy)]
+    if robots >= 3:
+        mid = width // 2
+        starts.append((mid, height - 1))
+        goals.append((mid, 0))
+    return tuple(starts), tuple(goals)
+
+
+def build_runs(plan: Plan) -> list[RunSpec]:
+    specs: list[RunSpec] = []
+
+    def add(spec: RunSpec, seeds) -> None:
+        specs.extend(with_seed(spec, s) for s in seeds)
+
+    for p in plan.probabilities:
+        pl = p_label(p)
+        # Figures 2 and 3
+        add(paper_spec("figures", f"{pl}/iapq", "iapq", p, plan, max_trials=plan.iapq_trials), plan.seeds)
+        for eps in EPSILONS:
+            add(paper_spec("figures", f"{pl}/{liapq_name(eps)}", "liapq", p, plan, epsilon=eps,
+                           max_trials=plan.liapq_max_trials, max_iterations=plan.liapq_max_iterations), plan.seeds)
+        # Initialization gain: APQ (uniform Q = 0) against the figures' IAPQ runs
+        add(paper_spec("apq", f"{pl}/apq", "apq", p, plan, max_trials=plan.iapq_trials,
+                       max_iterations=plan.apq_max_iterations), plan.apq_seeds)
+        # Independent learners (the reference point)
+        add(paper_spec("iql", f"{pl}/iql", "iql", p, plan, max_trials=plan.iql_trials), plan.iql_seeds)
+        # Sensitivity sweep, one factor at a time around the defaults (IAPQ only at p = 0.99,
+        # where the speed-up is compared)
+        for param, label, value in plan.sweep_variants:
+            variant = f"{param}={value:g}"
+            if p == 0.99:
+                add(paper_spec("sweep", f"{variant}/{pl}/iapq", "iapq", p, plan, max_trials=plan.sweep_iapq_trials,
+                               **{param: value}), plan.sweep_seeds)
+            epsilons = EPSILONS if p == 0.99 else plan.sweep_epsilons_p08
+            for eps in epsilons:
+                add(paper_spec("sweep", f"{variant}/{pl}/{liapq_name(eps)}", "liapq", p, plan, epsilon=eps,
+                               max_trials=plan.sweep_liapq_max_trials,
+                               max_iterations=plan.sweep_liapq_max_iterations,
+                               **{param: value}), plan.sweep_seeds)
+    if 0.99 in plan.probabilities:
+        for width, height, robots in plan.scale_cases:
+            starts, goals = scale_layout(width, height, robots)
+            spec = RunSpec(key="", group="scale", setting=f"{width}x{height}-n{robots}/liapq-eps0.1",
+                           algorithm="liapq", seed=0, width=width, height=height, starts=starts, goals=goals,
+                           success_probability=0.99, epsilon=0.1, max_trials=plan.scale_max_trials,
+                           max_iterations=plan.scale_max_iterations if robots == 2 else plan.scale_max_iterations_3,
+                           max_wall_time=plan.scale_max_wall_time,
+                           checkpoints_per_decade=0)
+            large = robots > 2 or width * height > 64
+            add(spec, plan.scale_seeds_large if large and plan.scale_seeds_large else plan.scale_seeds)
+    keys = [s.key for s in specs]
+    assert len(keys) == len(set(keys)), "run keys must be unique"
+    return specs
+
+
+def estimated_cost(spec: RunSpec) -> float:
+    """A rough relative cost, to start the longest runs first (better use of the workers)."""
+    if spec.group == "scale":
+        return (spec.max_iterations or 1e6) / 7000.0 * (1.0 if spec.num_robots == 2 else 3.0)
+    if spec.algorithm == "liapq":
+        cost = 5.0 / spec.epsilon ** 0.5 * (3.0 if spec.success_probability < 0.9 else 1.0) * spec.joint_states / 4096
+        if spec.smoothing < 0.1:
+            cost *= 5
+        return cost
+    if spec.algorithm == "apq":
+        return spec.max_iterations / 5000.0
+    return spec.max_trials * 14 / 15000.0 * spec.joint_states / 4096
