@@ -83,8 +83,8 @@ def test_report_sections_and_claims(quick_out):
     assert "liapq reproduce --figure all --seeds 10 --jobs 2 --out" in text and "--quick" in text
     assert "Mode: **quick" in text
     claims = text.split("## The paper's claims, checked")[1].split("\n## ")[0]
-    rows = [line for line in claims.splitlines() if line.startswith("| “") or line.startswith("| initial")]
-    assert len(rows) == 5
+    rows = [line for line in claims.splitlines() if line.startswith("| ") and not line.startswith("| claim |")]
+    assert len(rows) == 6
     for row in rows:
         verdict = re.search(r"\*\*([a-z ]+)\*\*", row).group(1)
         assert verdict in VERDICTS, row

@@ -6,7 +6,8 @@ Definitions (also stated in the report):
 * *IAPQ iterations to LIAPQ's quality* for seed k: the cumulative iterations at the first
   V^pi(s0) checkpoint of IAPQ run k at which V^pi(s0) >= the V^pi(s0) at which LIAPQ run k
   halted ("first hit"). The *sustained* variant takes the first checkpoint from which on
-  every later checkpoint of the run also satisfies it. The *good* variants also require
+  every later checkpoint of the run also satisfies it (censored when that is only the
+  run's last checkpoint). The *good* variants also require
   the checkpoint's policy to be good. A seed whose IAPQ run never gets there within its
   budget is censored: its value is "> budget".
 * *Halting speed-up* of LIAPQ over IAPQ for seed k: (IAPQ iterations to LIAPQ's quality) /
@@ -71,7 +72,9 @@ def first_reaching(checkpoints: Sequence[Checkpoint], threshold: float, good: bo
     """The first checkpoint with V^pi >= threshold (and good), optionally for good."""
     ok = [c.v_pi >= threshold - 1e-12 and (not good or is_good(c)) for c in checkpoints]
     if sustained:
-        for i in range(len(ok)):
+        # Only the run's last checkpoint satisfying it says nothing about staying there:
+        # that counts as not reached within the budget (censored).
+        for i in range(len(ok) - 1):
             if all(ok[i:]):
                 return checkpoints[i]
         return None

@@ -28,11 +28,14 @@ class Verdict:
 
 def fx(value: Value) -> str:
     """A speed-up factor: '×1.23', '> ×4.50', 'n/a'."""
+    def num(x: float) -> str:
+        return f"{x:,.0f}" if x >= 100 else f"{x:.3g}"
+
     if isinstance(value, Censored):
-        return f"> ×{fmt(value.bound, 2)}"
+        return f"> ×{num(value.bound)}"
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "n/a"
-    return f"×{fmt(value, 2)}"
+    return f"×{num(value)}"
 
 
 def _settings(groups, group: str) -> dict[str, SettingStats]:
@@ -123,8 +126,9 @@ def _quality_lines(rows: Sequence[QualityMatch]) -> list[str]:
     return lines
 
 
-def claim_speedup(figs: dict[str, SettingStats], probabilities, prefix: str = "") -> tuple[list[bool], list[str], list]:
-    """C1 per (p, eps): median first-hit speed-up >= 1 (LIAPQ halts no later)."""
+def claim_speedup(figs: dict[str, SettingStats], probabilities, prefix: str = "",
+                  sustained: bool = False) -> tuple[list[bool], list[str], list]:
+    """C1 per (p, eps): median first-hit (or sustained) speed-up >= 1 (LIAPQ halts no later)."""
     flags, parts, speedups = [], [], []
     for p in probabilities:
         iapq = figs.get(f"{prefix}{p_label(p)}/iapq")
@@ -135,7 +139,7 @@ def claim_speedup(figs: dict[str, SettingStats], probabilities, prefix: str = ""
             rows = quality_match(liapq.runs, iapq.runs)
             if not rows:
                 continue
-            s = median([r.speedup for r in rows])
+            s = median([r.speedup_sustained if sustained else r.speedup for r in rows])
             s_sus = median([r.speedup_sustained for r in rows])
             speedups.append(s)
             if isinstance(s, Censored) and s.bound < 1.0:
@@ -143,7 +147,7 @@ def claim_speedup(figs: dict[str, SettingStats], probabilities, prefix: str = ""
                 parts.append(f"p={p:g}, ε={eps:g}: {fx(s)}, undecided (IAPQ's budget ends first)")
                 continue
             flags.append(value_float(s) >= 1.0)
-            parts.append(f"p={p:g}, ε={eps:g}: {fx(s)} (sustained {fx(s_sus)})")
+            parts.append(f"p={p:g}, ε={eps:g}: {fx(s)}" + ("" if sustained else f" (sustained {fx(s_sus)})"))
     return flags, parts, speedups
 
 
@@ -274,7 +278,7 @@ def write_report(plan: Plan, outcomes: Sequence[RunOutcome], command: str, info:
         + ".")
     add(f"- Runs: {len(outcomes)} ({sum(1 for o in outcomes if o.error)} failed); wall time of the whole command "
         f"{info['wall_s'] / 60:.1f} min with {info['jobs']} worker process(es) on {info['cpus']} CPU(s)"
-        f"{'; ' + str(info['reused']) + ' runs reused from the cache' if info.get('reused') else ''}. "
+        f"{'; ' + str(info['reused']) + ' runs reused from the cache (computed by earlier invocations of this command with the same run specifications, `LIAPQ_REPRODUCE_CACHE`; their wall times are those of the original runs)' if info.get('reused') else ''}. "
         f"Sum of the runs' learning wall times {info['learning_s'] / 60:.1f} min, of their V^π checkpoint "
         f"evaluations {info['eval_s'] / 60:.1f} min.")
     speeds = []
@@ -283,8 +287,9 @@ def write_report(plan: Plan, outcomes: Sequence[RunOutcome], command: str, info:
         rates = [r.iterations / max(1e-9, r.wall_s - r.eval_s) for r in st.runs]
         speeds.append(f"{key} {fmt(float(np.median(rates)))}")
     if speeds:
-        add("- Engine throughput, learned transitions per second of learning wall time (median over seeds; "
-            "checkpoint evaluations excluded): " + ", ".join(speeds) + ".")
+        add("- Learned transitions per second of learning wall time (median over seeds; checkpoint evaluations "
+            "excluded; wall clock on a machine shared with other jobs, so not a benchmark of the engine): "
+            + ", ".join(speeds) + ".")
     add(f"- Python {platform.python_version()}, numpy {np.__version__}; {info['date']}. The machine was shared with "
         "other work, so wall times are indicative only (every other number is a deterministic function of the "
         "seeds).")
@@ -333,6 +338,13 @@ def write_report(plan: Plan, outcomes: Sequence[RunOutcome], command: str, info:
         "per (p, ε): median halting speed-up ≥ 1, i.e. LIAPQ halts no later (in iterations) than IAPQ first "
         "reaches LIAPQ's halting V^π(s0); “up to three” read as the largest median speed-up ≈ 3",
         _verdict(flags), "; ".join(parts) + (f"; largest {fx(best)}" if parts else "")))
+    flags, parts, speedups = claim_speedup(figs, probabilities, sustained=True)
+    best = max(speedups, key=lambda v: (v.bound if isinstance(v, Censored) else v), default=math.nan)
+    verdicts.append(Verdict(
+        "the same claim, *sustained* reading",
+        "as above, with IAPQ's iterations to the first checkpoint from which its V^π(s0) stays ≥ LIAPQ's "
+        "(IAPQ has no stopping rule, so a quality it leaves again is not one it could stop at)",
+        _verdict(flags), "; ".join(parts) + (f"; largest {fx(best)}" if parts else "")))
     flags, parts = claim_epsilon(figs, probabilities)
     verdicts.append(Verdict("“a larger ε stops earlier” (Sec. 6)",
                             "per p: median trials and iterations to halt lower for ε = 0.1 than for ε = 0.01",
@@ -358,9 +370,12 @@ def write_report(plan: Plan, outcomes: Sequence[RunOutcome], command: str, info:
     add("| claim | test | result | numbers |")
     add("|---|---|---|---|")
     for v in verdicts:
-        add(f"| {v.claim} | {v.test} | **{v.result}** | {v.numbers} |")
+        undecided = v.numbers.count("undecided")
+        note = f" ({undecided} setting(s) undecided)" if undecided and v.result != "not checked" else ""
+        add(f"| {v.claim} | {v.test} | **{v.result}**{note} | {v.numbers} |")
     add("")
-    short = ("“up to three times earlier than IAPQ”", "“a larger ε stops earlier”", "“p = 0.8 needs more trials and "
+    short = ("“up to three times earlier than IAPQ” (first-hit reading)",
+             "“up to three times earlier than IAPQ” (sustained reading)", "“a larger ε stops earlier”", "“p = 0.8 needs more trials and "
              "explores more joint states”", "“ε is a trade-off”", "“initialization gives a significant gain”")
     for result in ("held", "partly held", "not held", "not checked"):
         names = [n for n, v in zip(short, verdicts) if v.result == result]
