@@ -9,6 +9,9 @@ every field and raises :class:`MalformedMessage`, so nodes can drop and count ba
 from __future__ import annotations
 
 import math
+import secrets
+from dataclasses import dataclass
+from itertools import product
 from typing import Sequence
 
 from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension
@@ -117,30 +120,145 @@ def decode_action(game: GridGame, msg: Int64MultiArray) -> ActionReply:
 
 
 REPORT_LABEL = ("trial,robot,steps,iterations,start_state_solved,proposal,proposal_updates,"
-                "solved_states,known_states")
+                "solved_states,known_states,instance")
 
 
-def encode_report(report: TrialReport) -> Int64MultiArray:
-    """``/robot_<j>/trial_report``: the learner's end-of-trial report (trial 0: ready)."""
+def encode_report(report: TrialReport, instance: int) -> Int64MultiArray:
+    """``/robot_<j>/trial_report``: the learner's end-of-trial report (trial 0: ready).
+
+    ``instance`` identifies the learner process (see :func:`new_instance_id`), so the
+    coordinator can tell a restarted learner, or a second one for the same robot.
+    """
     data = [report.trial, report.robot, report.steps, report.iterations, int(report.start_state_solved),
-            report.proposal, report.proposal_updates, report.solved_states, report.known_states]
+            report.proposal, report.proposal_updates, report.solved_states, report.known_states, instance]
     return _labelled(Int64MultiArray(data=data), REPORT_LABEL, len(data))
 
 
-def decode_report(game: GridGame, msg: Int64MultiArray) -> TrialReport:
+def decode_report(game: GridGame, msg: Int64MultiArray) -> tuple[TrialReport, int]:
+    """The report and the sending learner's instance id."""
     data = list(msg.data)
-    if len(data) != 9:
-        raise MalformedMessage(f"trial report has {len(data)} values, expected 9")
-    trial, robot, steps, iterations, solved, proposal, updates, n_solved, known = data
+    if len(data) != 10:
+        raise MalformedMessage(f"trial report has {len(data)} values, expected 10")
+    trial, robot, steps, iterations, solved, proposal, updates, n_solved, known, instance = data
     if not (0 <= robot < game.num_robots):
         raise MalformedMessage(f"robot {robot} is not in [0, {game.num_robots - 1}]")
-    if solved not in (0, 1) or min(trial, steps, iterations, updates, n_solved, known) < 0:
+    if solved not in (0, 1) or min(trial, steps, iterations, updates, n_solved, known) < 0 or instance <= 0:
         raise MalformedMessage(f"trial report {data} has an out-of-range field")
     if proposal != NO_STATE and not (0 <= proposal < game.num_joint_states):
         raise MalformedMessage(f"proposal {proposal} is not a joint state")
-    return TrialReport(trial, robot, steps, iterations, bool(solved), proposal, updates, n_solved, known)
+    return TrialReport(trial, robot, steps, iterations, bool(solved), proposal, updates, n_solved, known), instance
 
 
+# --------------------------------------------------------------------------------------
+# Heartbeats: who is alive (QoS liveliness) and which process it is (instance id)
+# --------------------------------------------------------------------------------------
+def new_instance_id() -> int:
+    """A random positive id for one node process (not drawn from the run's seeded streams).
+
+    Below 2^52, so it also travels exactly in a float64 array.
+    """
+    return secrets.randbits(52) | 1
+
+
+LEARNER_HEARTBEAT_LABEL = "robot,instance,started_ns,trials,iterations"
+
+
+@dataclass(frozen=True)
+class LearnerHeartbeat:
+    robot: int
+    instance: int
+    started_ns: int             # wall clock (ns since the epoch) when the process started
+    trials: int
+    iterations: int
+
+
+def encode_learner_heartbeat(beat: LearnerHeartbeat) -> Int64MultiArray:
+    data = [beat.robot, beat.instance, beat.started_ns, beat.trials, beat.iterations]
+    return _labelled(Int64MultiArray(data=data), LEARNER_HEARTBEAT_LABEL, len(data))
+
+
+def decode_learner_heartbeat(game: GridGame, msg: Int64MultiArray) -> LearnerHeartbeat:
+    data = list(msg.data)
+    if len(data) != 5:
+        raise MalformedMessage(f"learner heartbeat has {len(data)} values, expected 5")
+    robot, instance, started, trials, iterations = data
+    if not (0 <= robot < game.num_robots) or instance <= 0 or min(started, trials, iterations) < 0:
+        raise MalformedMessage(f"learner heartbeat {data} has an out-of-range field")
+    return LearnerHeartbeat(robot, instance, started, trials, iterations)
+
+
+WORLD_HEARTBEAT_LABEL = "instance,started_ns,trial,step,iterations"
+
+
+@dataclass(frozen=True)
+class WorldHeartbeat:
+    instance: int
+    started_ns: int
+    trial: int
+    step: int
+    iterations: int
+
+
+def encode_world_heartbeat(beat: WorldHeartbeat) -> Int64MultiArray:
+    data = [beat.instance, beat.started_ns, beat.trial, beat.step, beat.iterations]
+    return _labelled(Int64MultiArray(data=data), WORLD_HEARTBEAT_LABEL, len(data))
+
+
+def decode_world_heartbeat(msg: Int64MultiArray) -> WorldHeartbeat:
+    data = list(msg.data)
+    if len(data) != 5:
+        raise MalformedMessage(f"world heartbeat has {len(data)} values, expected 5")
+    if data[0] <= 0 or min(data[1:]) < 0:
+        raise MalformedMessage(f"world heartbeat {data} has an out-of-range field")
+    return WorldHeartbeat(*data)
+
+
+# --------------------------------------------------------------------------------------
+# What a learner can check of an observation it is given (the world is not authenticated)
+# --------------------------------------------------------------------------------------
+def start_observation_problem(game: GridGame, obs: StepObservation) -> str | None:
+    """Why ``obs`` (step 0 of a trial) cannot be what the world sends, or None."""
+    if obs.step != 0:
+        return "not step 0"
+    if obs.has_transition or obs.next_state != obs.state:
+        return "step 0 carries a transition"
+    if any(r != 0.0 for r in obs.rewards):
+        return "step 0 has rewards"
+    if obs.trial_end != obs.terminal:
+        return "step 0 ends the trial without starting in the terminal state"
+    return None
+
+
+def next_observation_problem(game: GridGame, max_trial_steps: int, obs: StepObservation,
+                             previous: StepObservation, robot: int, my_action: int,
+                             my_in_solved_state: bool) -> str | None:
+    """Why ``obs`` cannot follow ``previous`` given this learner's reply, or None.
+
+    ``obs`` must continue the lock step: the same trial, the next step, starting where
+    ``previous`` ended, with the action this learner sent, and an outcome the game can
+    produce (a possible next state with its exact rewards). A message that passes is
+    indistinguishable from the world's own: without DDS security the topic is not
+    authenticated.
+    """
+    if obs.trial != previous.trial or obs.step != previous.step + 1:
+        return "not the next step of the trial"
+    if obs.state != previous.next_state:
+        return "does not start where the previous step ended"
+    if not obs.has_transition:
+        # The world stops a trial without a move only when every learner stands in a state it solved.
+        if not my_in_solved_state:
+            return "a solved stop although this learner did not say its state is solved"
+        if obs.next_state != obs.state or any(r != 0.0 for r in obs.rewards) or obs.terminal or not obs.trial_end:
+            return "a solved stop must keep the state, pay nothing and end the trial"
+        return None
+    actions = game.decode_action(obs.joint_action)
+    if actions[robot] != my_action:
+        return f"carries action {actions[robot]} for this robot, which sent {my_action}"
+    if not is_possible_outcome(game, obs.state, actions, obs.next_state, obs.rewards):
+        return "the next state and rewards are not a possible outcome of the joint action"
+    if obs.trial_end != (obs.terminal or obs.step >= max_trial_steps):
+        return "trial_end does not follow from the terminal state and max_trial_steps"
+    return None
 TRIAL_START_LABEL = "trial,start_state,start_state_xy[2n]"
 
 
@@ -189,3 +307,15 @@ def decode_policy(game: GridGame, msg: Int64MultiArray) -> tuple[int, int, dict[
             raise MalformedMessage(f"policy entry ({state}, {action}) is out of range")
         table[state] = action
     return trial, robot, table
+
+
+def is_possible_outcome(game: GridGame, state: int, actions: Sequence[int], next_state: int,
+                        rewards: Sequence[float]) -> bool:
+    """Whether some success/failure of the robots' moves gives exactly ``next_state`` and ``rewards``."""
+    rewards = tuple(rewards)
+    can_fail = game.success_probability < 1.0
+    for successes in product((True, False) if can_fail else (True,), repeat=game.num_robots):
+        nxt, paid = game.outcome(state, actions, successes)
+        if nxt == next_state and tuple(paid) == rewards:
+            return True
+    return False

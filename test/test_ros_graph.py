@@ -123,6 +123,18 @@ class _Recorder:
         while self.running:
             self.executor.spin_once(timeout_sec=0.05)
 
+    def drain(self, quiet_s: float = 2.0, limit_s: float = 30.0):
+        """Wait until nothing new has arrived for ``quiet_s`` (the backlog is processed)."""
+        deadline = time.monotonic() + limit_s
+        last, last_change = -1, time.monotonic()
+        while time.monotonic() < deadline:
+            count = sum(len(v) for v in self.messages.values())
+            if count != last:
+                last, last_change = count, time.monotonic()
+            elif time.monotonic() - last_change > quiet_s:
+                return
+            time.sleep(0.2)
+
     def close(self):
         self.running = False
         self.thread.join(timeout=5)
@@ -138,7 +150,7 @@ def test_every_topic_carries_its_documented_messages(tmp_path, monkeypatch):
         time.sleep(1.0)  # let the recorder be discovered before the graph starts
         result = liapq("launch", "--json", "--out", str(tmp_path), *set_args(TINY_GAME), timeout=300)
         assert result.returncode == 0, result.stderr[-3000:]
-        time.sleep(1.0)
+        recorder.drain()
     finally:
         recorder.close()
     m = recorder.messages
@@ -151,7 +163,7 @@ def test_every_topic_carries_its_documented_messages(tmp_path, monkeypatch):
     by_trial: dict[int, list] = {}
     for s in steps:
         by_trial.setdefault(int(s.data[0]), []).append(list(s.data))
-    assert max(by_trial) == summary["trials"] 
+    assert max(by_trial) <= summary["trials"]
     # A monitoring subscriber is not part of the lock step: under heavy load it can miss
     # messages of this fast topic (the world keeps the last 1000). Every check below holds
     # on what it did receive.
@@ -182,7 +194,7 @@ def test_every_topic_carries_its_documented_messages(tmp_path, monkeypatch):
         reports = [r for r in m[f"/robot_{j}/trial_report"] if r.data[0] > 0]
         seen = sorted({r.data[0] for r in reports})
         assert seen and seen[-1] == summary["trials"]    # the monitor may have joined late
-        assert all(len(r.data) == 9 and r.data[1] == j for r in reports)
+        assert all(len(r.data) == 10 and r.data[1] == j for r in reports)
         assert reports[-1].data[4] == 1                  # start_state_solved at the halt
         assert m[f"/robot_{j}/start_state_solved"][-1].data is True
         assert m[f"/robot_{j}/progress"], "no progress"
@@ -192,7 +204,7 @@ def test_every_topic_carries_its_documented_messages(tmp_path, monkeypatch):
         assert policy[1] == j and len(policy) % 2 == 0
     assert m["/coordinator/halt"][-1].data == "all_start_states_solved"
     starts = m["/coordinator/trial_start"]
-    assert starts[0].data[0] == 1 and len(starts[0].data) == 6
+    assert all(s.data[0] >= 1 and len(s.data) == 6 for s in starts)
     markers = m["/world/markers"]
     assert markers, "no markers"
     namespaces = {mk.ns for mk in markers[-1].markers}

@@ -167,6 +167,10 @@ SCHEMA: tuple[ParameterSpec, ...] = (
                   choices=RELAXATIONS),
     ParameterSpec("relaxation_episodes", "int", 2000, "Episodes of relaxation Q-learning",
                   (LEARNER,), 1, 10_000_000),
+    ParameterSpec("checkpoint_interval", "int", 100, "Save the learner's tables to output_dir every this "
+                  "many trials (0: only at halt and on SIGINT/SIGTERM)", (LEARNER,), 0, 2**62),
+    ParameterSpec("resume", "bool", False, "At start, continue from the checkpoint "
+                  "output_dir/robot_<index>_tables.npz if it exists", (LEARNER,)),
     # --- the coordinator ---
     ParameterSpec("max_trials", "int", 0, "Halt after this many trials (0: no limit)", (COORDINATOR,),
                   0, 2**62),

@@ -8,9 +8,11 @@ never a partial one.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import tempfile
+import zipfile
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -22,7 +24,7 @@ from .learner import AdaptivePlayQLearner, LabeledAdaptivePlayQLearner, LearnerC
 FORMAT_VERSION = 1
 
 
-def learner_arrays(learner: AdaptivePlayQLearner) -> dict[str, np.ndarray]:
+def learner_arrays(learner: AdaptivePlayQLearner, extra_meta: dict | None = None) -> dict[str, np.ndarray]:
     """Everything a learner knows, as arrays (``states`` orders the per-state rows)."""
     states = np.fromiter(learner.records.keys(), dtype=np.int64, count=len(learner.records))
     records = [learner.records[int(s)] for s in states]
@@ -51,57 +53,124 @@ def learner_arrays(learner: AdaptivePlayQLearner) -> dict[str, np.ndarray]:
         "iterations": learner.stats.iterations,
         "trials": learner.stats.trials,
     }
-    return {
+    if extra_meta:
+        meta["node"] = dict(extra_meta)
+    arrays = {
         "states": states, "q": q, "updates": updates, "history": history,
         "new_successor_probability": pr,
         "transitions": np.array(transitions, dtype=np.int64).reshape(-1, 4),
         "solved": solved, "relaxation_q": learner.relaxation_q,
-        "meta": np.frombuffer(json.dumps(meta, default=int).encode(), dtype=np.uint8),
     }
+    meta["sha256"] = arrays_digest(arrays)
+    arrays["meta"] = np.frombuffer(json.dumps(meta, default=int).encode(), dtype=np.uint8)
+    return arrays
 
 
-def save_learner(learner: AdaptivePlayQLearner, path: str | Path) -> Path:
-    """Write the learner's tables to ``path`` (``.npz``) atomically."""
-    return atomic_write_npz(path, learner_arrays(learner))
+def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 over every array's name, dtype, shape and bytes (``meta`` excluded).
+
+    Stored in the meta so that a reader can tell a complete file of one state from any
+    other content: :func:`verify_arrays` recomputes it.
+    """
+    digest = hashlib.sha256()
+    for name in sorted(arrays):
+        if name == "meta":
+            continue
+        array = np.ascontiguousarray(arrays[name])
+        digest.update(f"{name}|{array.dtype.str}|{array.shape}|".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
+def save_learner(learner: AdaptivePlayQLearner, path: str | Path, extra_meta: dict | None = None) -> Path:
+    """Write the learner's tables to ``path`` (``.npz``) atomically.
+
+    ``extra_meta`` (JSON-able) is stored under ``meta["node"]`` (the learner node keeps
+    its checkpoint bookkeeping there: game parameters, trial number, instance).
+    """
+    return atomic_write_npz(path, learner_arrays(learner, extra_meta))
 
 
 def read_meta(arrays: Any) -> dict:
     return json.loads(bytes(arrays["meta"]).decode())
 
 
-def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> None:
+def load_checkpoint(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
+    """Every array of a saved learner and its meta, checked: no pickle, complete, one state.
+
+    Raises ``ValueError`` (naming the file) when the file is not a learner table file of
+    this format or its content does not match the digest it carries.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {name: npz[name] for name in npz.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+        raise ValueError(f"{path}: not a readable table file ({exc})") from None
+    if "meta" not in arrays:
+        raise ValueError(f"{path}: has no meta entry")
+    try:
+        meta = read_meta(arrays)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: meta is not JSON ({exc})") from None
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: unsupported table format {meta.get('format_version')!r}")
+    missing = [name for name in _ARRAY_NAMES if name not in arrays]
+    if missing:
+        raise ValueError(f"{path}: missing {', '.join(missing)}")
+    expected = meta.get("sha256")
+    if expected is not None and arrays_digest(arrays) != expected:
+        raise ValueError(f"{path}: content does not match its digest (corrupt)")
+    return arrays, meta
+
+
+_ARRAY_NAMES = ("states", "q", "updates", "history", "new_successor_probability", "transitions", "solved",
+                "relaxation_q")
+
+
+def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
     """Load tables saved by :func:`save_learner` into a learner built with the same config.
+
+    Returns the file's meta. Raises ``ValueError`` naming the file when it cannot be used.
 
     Transition sets are rebuilt in saved (sorted) order; the run continues bit for bit only
     where iteration order of those sets does not matter (it does not for labeling, which
     only asks whether some action passes the threshold).
     """
-    with np.load(path, allow_pickle=False) as arrays:
-        meta = read_meta(arrays)
-        if meta.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{path}: unsupported table format {meta.get('format_version')!r}")
+    arrays, meta = load_checkpoint(path)
+    try:
         saved = LearnerConfig(**meta["config"])
-        if saved != learner.config:
-            raise ValueError(f"{path}: saved for {saved}, not for {learner.config}")
-        learner.records.clear()
-        memory = learner.config.memory
-        states = arrays["states"]
-        for i, state in enumerate(states.tolist()):
-            record = StateRecord(arrays["q"][i], memory)
-            record.updates[...] = arrays["updates"][i]
-            record.total_updates = int(record.updates.sum())
-            for other in arrays["history"][i].tolist():
-                if other >= 0:
-                    record.history.record(other)
-            record.new_successor_probability[...] = arrays["new_successor_probability"][i]
-            learner.records[state] = record
-        for i, own, nxt, other in arrays["transitions"].tolist():
-            learner.records[int(states[i])].transitions[own].setdefault(nxt, set()).add(other)
-        if isinstance(learner, LabeledAdaptivePlayQLearner):
-            learner.solved = set(arrays["solved"].tolist())
-        learner.rng.bit_generator.state = meta["rng"]
-        learner.stats.iterations = meta["iterations"]
-        learner.stats.trials = meta["trials"]
+    except TypeError as exc:
+        raise ValueError(f"{path}: the saved configuration does not fit this version ({exc})") from None
+    if saved != learner.config:
+        raise ValueError(f"{path}: saved for {saved}, not for {learner.config}")
+    expected_rows = learner._initial_rows.shape[1:]
+    if (arrays["relaxation_q"].shape != learner.relaxation_q.shape or arrays["q"].shape[1:] != expected_rows
+            or arrays["history"].shape[1:] != (learner.config.memory,)):
+        raise ValueError(f"{path}: the tables are for another game (shapes {arrays['q'].shape[1:]}, "
+                         f"{arrays['relaxation_q'].shape}; this learner has {expected_rows}, "
+                         f"{learner.relaxation_q.shape})")
+    learner.records.clear()
+    memory = learner.config.memory
+    states = arrays["states"]
+    for i, state in enumerate(states.tolist()):
+        record = StateRecord(arrays["q"][i], memory)
+        record.updates[...] = arrays["updates"][i]
+        record.total_updates = int(record.updates.sum())
+        for other in arrays["history"][i].tolist():
+            if other >= 0:
+                record.history.record(other)
+        record.new_successor_probability[...] = arrays["new_successor_probability"][i]
+        learner.records[state] = record
+    for i, own, nxt, other in arrays["transitions"].tolist():
+        learner.records[int(states[i])].transitions[own].setdefault(nxt, set()).add(other)
+    if isinstance(learner, LabeledAdaptivePlayQLearner):
+        learner.solved = set(arrays["solved"].tolist())
+    learner.rng.bit_generator.state = meta["rng"]
+    learner.stats.iterations = meta["iterations"]
+    learner.stats.trials = meta["trials"]
+    if isinstance(learner, LabeledAdaptivePlayQLearner):
+        learner.invalidate_reachable()     # the records and labels were replaced
+    return meta
 
 
 def atomic_write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
@@ -151,3 +220,22 @@ def _fsync_directory(directory: Path) -> None:
         pass
     finally:
         os.close(fd)
+
+
+def remove_stale_temporaries(path: str | Path) -> list[Path]:
+    """Delete the temporary files an interrupted :func:`atomic_write_npz` of ``path`` left.
+
+    A process killed while writing leaves ``.<name>.<random>.tmp`` beside ``path``; the
+    file itself is intact (the old or the new state). Call only while no other process
+    writes ``path``.
+    """
+    path = Path(path)
+    removed = []
+    if path.parent.is_dir():
+        for candidate in path.parent.glob(f".{path.name}.*.tmp"):
+            try:
+                candidate.unlink()
+                removed.append(candidate)
+            except OSError:
+                pass
+    return removed

@@ -1,0 +1,41 @@
+"""The ROS nodes of the graph: world, learner (one per robot), coordinator.
+
+A node process ends quietly, with status 0, on SIGINT or SIGTERM at any moment of its
+life: :func:`common.run_node` relies on rclpy's handlers once ROS is initialized, and
+before that (Python spends about half a second importing rclpy) the handlers installed
+here end the process with ``SystemExit(0)`` instead of a ``KeyboardInterrupt`` traceback.
+They are installed only in a node process (``--ros-args`` on its command line) and only
+over Python's default handlers.
+"""
+
+import signal as _signal
+import sys as _sys
+
+_EARLY = {}
+
+
+def _quiet_exit(signum, frame):  # noqa: ARG001 - signal handler signature
+    raise SystemExit(0)
+
+
+def _install_early_handlers() -> None:
+    import threading
+
+    if "--ros-args" not in _sys.argv or threading.current_thread() is not threading.main_thread():
+        return
+    defaults = {_signal.SIGINT: _signal.default_int_handler, _signal.SIGTERM: _signal.SIG_DFL}
+    for sig, default in defaults.items():
+        if _signal.getsignal(sig) is default:
+            _signal.signal(sig, _quiet_exit)
+            _EARLY[sig] = default
+
+
+def release_early_handlers() -> None:
+    """Give SIGINT and SIGTERM back to Python's defaults (rclpy installs its own on init)."""
+    for sig, default in list(_EARLY.items()):
+        if _signal.getsignal(sig) is _quiet_exit:
+            _signal.signal(sig, default)
+        del _EARLY[sig]
+
+
+_install_early_handlers()

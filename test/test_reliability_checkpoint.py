@@ -1,0 +1,170 @@
+"""Checkpoints of a learner: atomic (temporary file, fsync, os.replace), loaded without
+pickle, always the old or the new state however the writer dies.
+
+The stress test SIGKILLs a process that does what a learner node does with its tables
+(restore its checkpoint at start, learn, save with ``save_learner``) at random moments
+and while a write is in progress, at least 50 times during writes, and checks after every
+kill that the file on disk loads and is the state of the last completed save or of the
+one being written.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rosgraph_util import CONFIG, REPO, ros_env
+from test_reliability_support import isolated_env, node_command, run_timed
+
+from liapq_ros.core.game import GridGame
+from liapq_ros.core.learner import LearnerConfig, make_learner
+from liapq_ros.core.tables import load_checkpoint, remove_stale_temporaries, restore_learner, save_learner
+
+KILLS_DURING_WRITES = 50
+
+#: The writer: restore (if any), then learn and save forever, printing each completed save.
+WRITER = r"""
+import os, sys
+import numpy as np
+from liapq_ros.core.game import GridGame
+from liapq_ros.core.learner import LearnerConfig, make_learner
+from liapq_ros.core.tables import remove_stale_temporaries, restore_learner, save_learner
+
+path = sys.argv[1]
+game = GridGame.from_flat(width=8, height=8, starts=[0, 0, 7, 0], goals=[7, 4, 0, 4])
+learner = make_learner(game, LearnerConfig(robot_index=0, seed=1))
+remove_stale_temporaries(path)
+generation = 0
+if os.path.exists(path):
+    generation = restore_learner(learner, path)["node"]["generation"]
+rng = np.random.default_rng(generation)
+while True:
+    for _ in range(40):
+        state, nxt = (int(s) for s in rng.integers(game.num_joint_states, size=2))
+        learner.observe(state, int(rng.integers(game.num_joint_actions)), -0.04, nxt)
+    learner.stats.trials += 1
+    generation += 1
+    save_learner(learner, path, {"generation": generation})
+    print(generation, flush=True)
+"""
+
+
+def _game():
+    return GridGame.from_flat(width=8, height=8, starts=[0, 0, 7, 0], goals=[7, 4, 0, 4])
+
+
+def _temporaries(path: Path) -> list[Path]:
+    return list(path.parent.glob(f".{path.name}.*.tmp"))
+
+
+def test_sigkill_while_writing_leaves_the_old_or_the_new_checkpoint(tmp_path):
+    path = tmp_path / "robot_0_tables.npz"
+    env = dict(ros_env(), PYTHONPATH=str(REPO))
+    during_writes = attempts = 0
+    last_generation = 0
+    started = time.monotonic()
+    while during_writes < KILLS_DURING_WRITES:
+        attempts += 1
+        assert attempts <= 4 * KILLS_DURING_WRITES, f"only {during_writes} kills hit a write in {attempts}"
+        proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, text=True,
+                                env=env, cwd=REPO)
+        first = proc.stdout.readline()          # it restored the checkpoint and saved once
+        assert first.strip().isdigit(), f"the writer failed: {first!r}"
+        printed = [int(first)]
+        if attempts % 4 == 1:
+            # At a random moment of its life.
+            time.sleep(random.uniform(0.0, 0.05))
+        else:
+            # As soon as a write is in progress (its temporary file exists).
+            deadline = time.monotonic() + 5
+            while not _temporaries(path) and time.monotonic() < deadline:
+                time.sleep(0.0005)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+        printed += [int(line) for line in proc.stdout.read().split()]
+        proc.stdout.close()
+        if _temporaries(path):
+            during_writes += 1          # killed between the temporary file and os.replace
+        arrays, meta = load_checkpoint(path)     # complete: the digest of its arrays matches
+        generation = meta["node"]["generation"]
+        assert generation in (printed[-1], printed[-1] + 1), (generation, printed)   # old or new
+        assert generation >= last_generation
+        last_generation = generation
+        assert not any(a.dtype == object for a in arrays.values())
+        restore_learner(make_learner(_game(), LearnerConfig(robot_index=0, seed=1)), path)
+    print(f"{attempts} kills, {during_writes} during a write, {last_generation} saves, "
+          f"{time.monotonic() - started:.1f} s")
+    remove_stale_temporaries(path)
+    assert not _temporaries(path)
+
+
+def _trained(tmp_path) -> tuple[Path, object]:
+    learner = make_learner(_game(), LearnerConfig(robot_index=0, seed=1))
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        state, nxt = (int(s) for s in rng.integers(learner.game.num_joint_states, size=2))
+        learner.observe(state, int(rng.integers(16)), -0.04, nxt)
+    return save_learner(learner, tmp_path / "robot_0_tables.npz", {"generation": 1}), learner
+
+
+def test_a_damaged_checkpoint_is_refused_naming_the_file(tmp_path):
+    path, _ = _trained(tmp_path)
+    data = bytearray(path.read_bytes())
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(bytes(data[: len(data) // 2]))
+    with pytest.raises(ValueError, match="truncated.npz"):
+        load_checkpoint(truncated)
+    # A flipped byte inside an array: the zip CRC or the digest catches it.
+    with np.load(path, allow_pickle=False) as npz:
+        q = npz["q"]
+    flipped = tmp_path / "flipped.npz"
+    target = bytes(q.tobytes()[100:116])
+    position = bytes(data).find(target)
+    assert position > 0
+    data[position] ^= 0xFF
+    flipped.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="flipped.npz"):
+        load_checkpoint(flipped)
+    # Another learner configuration, or another game.
+    with pytest.raises(ValueError, match="saved for"):
+        restore_learner(make_learner(_game(), LearnerConfig(robot_index=0, seed=2)), path)
+    small = GridGame.from_flat(width=3, height=3, starts=[0, 0, 2, 0], goals=[2, 2, 0, 2])
+    with pytest.raises(ValueError, match="another game"):
+        restore_learner(make_learner(small, LearnerConfig(robot_index=0, seed=1)), path)
+
+
+def test_a_restored_learner_is_the_saved_one(tmp_path):
+    path, learner = _trained(tmp_path)
+    other = make_learner(_game(), LearnerConfig(robot_index=0, seed=1))
+    meta = restore_learner(other, path)
+    assert meta["node"] == {"generation": 1}
+    assert other.records.keys() == learner.records.keys()
+    for state, record in learner.records.items():
+        assert np.array_equal(other.records[state].q, record.q)
+        assert list(other.records[state].history.window) == list(record.history.window)
+    assert other.stats.iterations == learner.stats.iterations
+    assert other.rng.bit_generator.state == learner.rng.bit_generator.state
+
+
+def test_a_learner_node_refuses_to_resume_from_a_damaged_checkpoint(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "robot_0_tables.npz").write_bytes(b"PK\x03\x04 not really a zip file")
+    (out / ".robot_0_tables.npz.abc123.tmp").write_bytes(b"left by a killed writer")
+    result, elapsed = run_timed(node_command("learner_node", "-r", "__ns:=/robot_0", "--params-file",
+                                             str(CONFIG / "default_game.yaml"), "-p", f"output_dir:={out}",
+                                             "-p", "resume:=true"), isolated_env())
+    assert result.returncode == 2, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "resume" in lines[0] and "robot_0_tables.npz" in lines[0], result.stderr
+    assert "Traceback" not in result.stderr and elapsed < 2.0
+    assert not list(out.glob("*.tmp"))          # the leftover temporary was removed
+    assert os.path.exists(out / "robot_0_tables.npz")      # the damaged file is kept for a human

@@ -1,0 +1,303 @@
+"""Bad configuration is refused: the affected node exits non-zero within 2 s, with one line
+naming the parameter (or file) and what is allowed, and nothing learns on it.
+
+Every case starts real node processes (start-up alone, python + rclpy + the wheels'
+bootstrapper, takes 0.5-1.3 s here). The 2 s bound is the requirement.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import time
+
+import pytest
+
+from rosgraph_util import CONFIG, TINY_GAME, require_rclpy, set_args
+from test_reliability_support import isolated_env, node_command, run_timed
+
+BOUND_S = 2.0
+GAME = str(CONFIG / "default_game.yaml")
+
+
+def setup_module():
+    require_rclpy()
+
+
+def _tiny_file(tmp_path, name="tiny.yaml", **extra):
+    """The tiny game as a /** parameter file (plus ``extra`` values)."""
+    import yaml
+
+    from liapq_ros.core.parameters import parse_set_option
+
+    values = dict(parse_set_option(s) for s in TINY_GAME)
+    values.update(extra)
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": values}}))
+    return str(path)
+
+
+def assert_refused(result, elapsed, *names, code=2, only_line=True):
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert result.returncode == code, result.stderr
+    assert elapsed < BOUND_S, f"took {elapsed:.2f} s"
+    assert "Traceback" not in result.stderr and "Traceback" not in result.stdout
+    if not only_line:       # rcl may log on its own before it fails
+        lines = [line for line in lines if "error:" in line]
+    assert len(lines) == 1, result.stderr
+    for name in names:
+        assert name in lines[0], lines[0]
+    print(f"refused in {elapsed:.2f} s: {lines[0]}")
+    return lines[0]
+
+
+LEARNER_0 = ("learner_node", "-r", "__ns:=/robot_0")
+
+
+@pytest.mark.parametrize("case, ros_args, names", [
+    ("params file is not YAML", ["--params-file", "BAD_YAML"], ["BAD_YAML", "not valid YAML"]),
+    ("params file missing", ["--params-file", "/nonexistent/liapq.yaml"], ["/nonexistent/liapq.yaml", "no such file"]),
+    ("a string for a number", ["--params-file", GAME, "-p", "epsilon:=abc"], ["epsilon", "a number"]),
+    ("a number for an integer", ["--params-file", GAME, "-p", "memory:=2.5"], ["memory", "an integer"]),
+    ("a list of strings", ["--params-file", GAME, "-p", "starts:=[a, b]"], ["starts", "list of integers"]),
+    ("out of range", ["--params-file", GAME, "-p", "memory:=0"], ["memory", "in [1, 100000]"]),
+    ("out of an open range", ["--params-file", GAME, "-p", "success_probability:=0.0"],
+     ["success_probability", "(0, 1]"]),
+    ("not a choice", ["--params-file", GAME, "-p", "algorithm:=sarsa"], ["algorithm", "iapq, liapq, apq"]),
+    ("unknown name", ["--params-file", GAME, "-p", "exploraton:=0.2"], ["exploraton", "not a parameter"]),
+    ("unknown name in a file", ["--params-file", "TYPO_FILE"], ["explorationn", "not a parameter"]),
+    ("two robots with one start", ["--params-file", GAME, "-p", "starts:=[0, 0, 0, 0]"], ["starts", "distinct"]),
+    ("two robots with one goal", ["--params-file", GAME, "-p", "goals:=[4, 2, 4, 2]"], ["goals", "distinct"]),
+    ("sample larger than memory", ["--params-file", GAME, "-p", "sample_size:=20"], ["sample_size", "memory"]),
+    ("checkpoint interval < 0", ["--params-file", GAME, "-p", "checkpoint_interval:=-1"], ["checkpoint_interval"]),
+    ("resume not a bool", ["--params-file", GAME, "-p", "resume:=3"], ["resume", "true or false"]),
+])
+def test_a_learner_refuses_bad_configuration(tmp_path, case, ros_args, names):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    width: [5,\n    height: 3\n")
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("/robot_0/learner:\n  ros__parameters:\n    explorationn: 0.2\n")
+    subst = {"BAD_YAML": str(bad), "TYPO_FILE": str(typo)}
+    args = [subst.get(a, a) for a in ros_args]
+    result, elapsed = run_timed(node_command(*LEARNER_0, *args), isolated_env())
+    assert_refused(result, elapsed, *[subst.get(n, n) for n in names])
+
+
+@pytest.mark.parametrize("module", ["world_node", "coordinator_node"])
+def test_world_and_coordinator_refuse_bad_configuration(module):
+    result, elapsed = run_timed(node_command(module, "--params-file", GAME, "-p", "discount:=1.0"), isolated_env())
+    assert_refused(result, elapsed, "discount", "(0, 1)")
+    result, elapsed = run_timed(node_command(module, "--params-file", "/nonexistent.yaml"), isolated_env())
+    assert_refused(result, elapsed, "/nonexistent.yaml")
+
+
+def test_robot_files_that_do_not_fit_together(tmp_path):
+    # robot_1.yaml claiming robot 0: a learner in namespace robot_1 with robot_index 0.
+    wrong = tmp_path / "robot_1.yaml"
+    wrong.write_text("/robot_1/learner:\n  ros__parameters:\n    robot_index: 0\n")
+    result, elapsed = run_timed(node_command("learner_node", "-r", "__ns:=/robot_1", "--params-file", GAME,
+                                             "--params-file", str(wrong)), isolated_env())
+    assert_refused(result, elapsed, "robot_index", "robot_1")
+    # A robot index beyond the number of robots (2 robots: 0 and 1).
+    result, elapsed = run_timed(node_command("learner_node", "-r", "__ns:=/robot_2", "--params-file", GAME),
+                                isolated_env())
+    assert_refused(result, elapsed, "robot_index", "[0, 1]")
+    result, elapsed = run_timed(node_command("learner_node", "-r", "__ns:=/spare", "--params-file", GAME,
+                                             "-p", "robot_index:=7"), isolated_env())
+    assert_refused(result, elapsed, "robot_index", "[0, 1]")
+    # liapq launch checks the same before starting anything.
+    from rosgraph_util import liapq
+
+    result = liapq("launch", "--params-file", GAME, "--params-file", str(CONFIG / "robot_0.yaml"),
+                   "--params-file", str(wrong), "--out", str(tmp_path / "never"), timeout=60)
+    assert result.returncode == 2 and "robot_index" in result.stderr
+    assert not (tmp_path / "never").exists()
+
+
+def test_an_integer_for_a_number_is_that_number(tmp_path):
+    """``epsilon: 1`` is 1.0, not a type error (checked on the running node's parameters)."""
+    import rclpy
+    from rcl_interfaces.msg import ParameterType
+    from rcl_interfaces.srv import GetParameters
+
+    env = isolated_env()
+    proc = subprocess.Popen(node_command(*LEARNER_0, "--params-file", GAME, "-p", "epsilon:=1",
+                                         "-p", "learning_rate_decay:=20"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    context = rclpy.Context()
+    import os
+
+    old = os.environ.get("ROS_DOMAIN_ID")
+    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+    try:
+        rclpy.init(context=context)
+        node = rclpy.create_node("param_probe", context=context)
+        client = node.create_client(GetParameters, "/robot_0/learner/get_parameters")
+        assert client.wait_for_service(timeout_sec=20), "the learner's parameter service did not appear"
+        future = client.call_async(GetParameters.Request(names=["epsilon", "learning_rate_decay"]))
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        executor.spin_until_future_complete(future, timeout_sec=20)
+        values = future.result().values
+        assert [v.type for v in values] == [ParameterType.PARAMETER_DOUBLE] * 2
+        assert [v.double_value for v in values] == [1.0, 20.0]
+        assert proc.poll() is None, "the learner exited"
+        node.destroy_node()
+    finally:
+        context.try_shutdown()
+        if old is None:
+            os.environ.pop("ROS_DOMAIN_ID", None)
+        else:
+            os.environ["ROS_DOMAIN_ID"] = old
+        proc.send_signal(2)
+        out, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+
+
+class _Coordinator:
+    """A coordinator of the tiny game, running in its own domain for one test."""
+
+    def __init__(self, tmp_path, env):
+        self.env = env
+        self.file = _tiny_file(tmp_path)
+        self.proc = subprocess.Popen(node_command("coordinator_node", "--params-file", self.file),
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+    def stop(self):
+        if self.proc.poll() is None:
+            self.proc.send_signal(2)
+        out, err = self.proc.communicate(timeout=10)
+        return out + err
+
+
+def _wait_for_coordinator(env):
+    """Until the coordinator's latched game parameters can be read (start-up of the coordinator)."""
+    import os
+
+    import rclpy
+    from std_msgs.msg import String
+
+    from liapq_ros.nodes.common import GAME_TOPIC, LATCHED_QOS
+
+    old = os.environ.get("ROS_DOMAIN_ID")
+    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+    context = rclpy.Context()
+    try:
+        rclpy.init(context=context)
+        node = rclpy.create_node("game_probe", context=context)
+        got = []
+        node.create_subscription(String, GAME_TOPIC, got.append, LATCHED_QOS)
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        deadline = time.monotonic() + 30
+        while not got and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        assert got, "the coordinator did not publish its game parameters"
+        node.destroy_node()
+    finally:
+        context.try_shutdown()
+        if old is None:
+            os.environ.pop("ROS_DOMAIN_ID", None)
+        else:
+            os.environ["ROS_DOMAIN_ID"] = old
+
+
+def test_game_parameters_that_differ_from_the_coordinator_are_refused_before_any_step(tmp_path):
+    env = isolated_env()
+    coordinator = _Coordinator(tmp_path, env)
+    good = coordinator.file
+    others = []
+    try:
+        _wait_for_coordinator(env)
+        # A learner and the world of a different game: each exits 2 within 2 s of its start.
+        other_game = _tiny_file(tmp_path, "other.yaml", discount=0.95)
+        result, elapsed = run_timed(node_command(*LEARNER_0, "--params-file", other_game), env)
+        assert_refused(result, elapsed, "discount", "0.95", "0.9")
+        result, elapsed = run_timed(node_command("world_node", "--params-file", good, "-p", "width:=4"), env)
+        assert_refused(result, elapsed, "width", "4", "3")
+        # A good world and learner 0 (up and waiting) with a bad learner 1: nothing learns.
+        for args in [("world_node", "--params-file", good), (*LEARNER_0, "--params-file", good)]:
+            others.append(subprocess.Popen(node_command(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                           text=True, env=env))
+        time.sleep(3.0)
+        result, elapsed = run_timed(node_command("learner_node", "-r", "__ns:=/robot_1", "--params-file", good,
+                                                 "-p", "max_trial_steps:=7"), env)
+        assert_refused(result, elapsed, "max_trial_steps")
+        time.sleep(3.0)
+        assert all(p.poll() is None for p in others)
+    finally:
+        for p in others:
+            if p.poll() is None:
+                p.send_signal(2)
+        logs = [p.communicate(timeout=10) for p in others]
+        coordinator_log = coordinator.stop()
+    assert all(p.returncode == 0 for p in others), logs
+    # No trial started: the coordinator never got every learner's "ready", the world never stepped.
+    assert "trial 1" not in coordinator_log, coordinator_log
+    world_out = logs[0][0] + logs[0][1]
+    assert '"steps_published": 0' in world_out, world_out
+    learner_out = logs[1][0] + logs[1][1]
+    assert '"iterations": 0' in learner_out, learner_out
+
+
+def test_two_learners_for_one_robot(tmp_path):
+    """The learner started later finds the other's heartbeat and exits 2; the first goes on."""
+    env = isolated_env()
+    coordinator = _Coordinator(tmp_path, env)
+    good = coordinator.file
+    try:
+        _wait_for_coordinator(env)
+        first = subprocess.Popen(node_command("learner_node", "-r", "__ns:=/robot_1", "--params-file", good),
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        time.sleep(3.0)
+        assert first.poll() is None
+        # Another namespace, the same robot index.
+        result, elapsed = run_timed(node_command("learner_node", "-r", "__ns:=/spare", "--params-file", good,
+                                                 "-p", "robot_index:=1"), env)
+        line = assert_refused(result, elapsed, "robot_index", "robot 1 is already controlled")
+        assert first.poll() is None
+        # Two started at the same moment: exactly one gives way.
+        pair = [subprocess.Popen(node_command("learner_node", "-r", f"__ns:=/twin_{k}", "--params-file", good,
+                                              "-p", "robot_index:=0"),
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                for k in range(2)]
+        started = time.monotonic()
+        while time.monotonic() - started < 6.0 and all(p.poll() is None for p in pair):
+            time.sleep(0.05)
+        time.sleep(1.0)
+        codes = [p.poll() for p in pair]
+        assert sorted(codes, key=lambda c: c is None) == [2, None], codes
+    finally:
+        for p in [first, *locals().get("pair", [])]:
+            if p.poll() is None:
+                p.send_signal(2)
+            p.communicate(timeout=10)
+        coordinator.stop()
+    print(line)
+
+
+@pytest.mark.parametrize("keystore", ["none", "empty", "enclaves"])
+def test_enforced_security_makes_start_up_fail(tmp_path, keystore):
+    """This ROS build has no DDS security: asking to enforce it must not run unprotected."""
+    extra = {"ROS_SECURITY_ENABLE": "true", "ROS_SECURITY_STRATEGY": "Enforce"}
+    if keystore != "none":
+        store = tmp_path / "keystore"
+        (store / "enclaves" if keystore == "enclaves" else store).mkdir(parents=True)
+        extra["ROS_SECURITY_KEYSTORE"] = str(store)
+    env = isolated_env(**extra)
+    for module in ("learner_node", "world_node"):
+        args = ("-r", "__ns:=/robot_0") if module == "learner_node" else ()
+        result, elapsed = run_timed(node_command(module, *args, "--params-file", GAME), env)
+        assert_refused(result, elapsed, "ROS_SECURITY_ENABLE=true", "refusing to run unprotected", code=1,
+                       only_line=keystore != "enclaves")
+
+
+def test_launch_with_enforced_security_fails(tmp_path):
+    from rosgraph_util import liapq
+
+    env = isolated_env(ROS_SECURITY_ENABLE="true", ROS_SECURITY_STRATEGY="Enforce")
+    started = time.monotonic()
+    result = liapq("launch", *set_args(TINY_GAME), "--out", str(tmp_path / "out"), env=env, timeout=60)
+    assert result.returncode != 0
+    assert "refusing to run unprotected" in result.stderr and "Traceback" not in result.stderr
+    assert not (tmp_path / "out" / "summary.json").exists()
+    assert time.monotonic() - started < 10

@@ -1,0 +1,270 @@
+"""Crashes, restarts, dead peers and shutdown of the real ROS graph.
+
+* A SIGKILLed learner is reported missing by the world and the coordinator within 4 s
+  (QoS liveliness, lease 1.5 s); the world pauses, no halt is declared; restarted with
+  ``resume: true`` it continues from its checkpoint and the run halts with V^pi(s0)
+  within epsilon of V*(s0).
+* A restarted world: the learners keep what they learned, the run goes on from a new trial.
+* SIGINT/SIGTERM to any node: exit 0 within 2 s, no traceback, the learner's checkpoint
+  written; ``liapq launch`` stops the whole graph within 5 s and leaves no process behind.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from rosgraph_util import REPO, TINY_GAME, read_summary, require_rclpy, set_args
+from test_reliability_support import Graph, Monitor, isolated_env, node_counters, proc_alive, trials_done
+
+DETECTION_BOUND_S = 4.0
+SIGNAL_BOUND_S = 2.0
+LAUNCH_STOP_BOUND_S = 5.0
+EPSILON = 0.1       # the learners' epsilon (default_game.yaml)
+
+
+def setup_module():
+    require_rclpy()
+
+
+@pytest.fixture
+def isolated(monkeypatch):
+    """A ROS domain of its own, also for the test process's monitor."""
+    env = isolated_env()
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    return env
+
+
+def _missing(values: dict) -> list[str]:
+    return values.get("missing", "").split()
+
+
+def _kill_and_measure(graph: Graph, monitor: Monitor, name: str, peer: str, watchers: tuple[str, ...]) -> dict:
+    """SIGKILL ``name``; the time until each watcher's status names ``peer`` missing."""
+    killed = graph.signal(name, signal.SIGKILL)
+    graph.wait(name, timeout=10)
+    latency = {}
+    for topic in watchers:
+        stamp = monitor.wait_for(
+            lambda topic=topic: monitor.first_status_after(topic, killed, lambda v: peer in _missing(v)),
+            timeout=10, what=f"{topic} to report {peer} missing")
+        latency[topic] = stamp - killed
+    return {"killed": killed, "latency": latency}
+
+
+def _wait_trials(monitor: Monitor, graph: Graph, at_least: int, timeout: float = 120) -> int:
+    def reached():
+        if graph.procs["coordinator"].poll() is not None:
+            raise AssertionError("the coordinator exited early:\n" + graph.all_logs())
+        return trials_done(monitor) >= at_least
+    try:
+        monitor.wait_for(reached, timeout, f"{at_least} trials")
+    except AssertionError:
+        topics = ("/coordinator/status", "/world/status", "/robot_0/progress", "/robot_1/progress")
+        raise AssertionError(f"no {at_least} trials: " + json.dumps({t: monitor.latest(t) for t in topics})
+                             + "\n" + graph.all_logs()) from None
+    return trials_done(monitor)
+
+
+def test_a_killed_learner_is_detected_and_resumes_from_its_checkpoint(tmp_path, isolated):
+    sets = [*TINY_GAME, "checkpoint_interval=10", "resume=true"]
+    graph = Graph(tmp_path, sets, env=isolated)
+    monitor = Monitor()
+    latencies = []
+    try:
+        time.sleep(1.0)
+        graph.start_all()
+        threshold = 150
+        for cycle, victim in enumerate((1, 0)):
+            done = _wait_trials(monitor, graph, threshold)
+            time.sleep(random.uniform(0.0, 0.5))        # a random moment of the run
+            name, peer = f"robot_{victim}/learner", f"robot_{victim}"
+            result = _kill_and_measure(graph, monitor, name, peer, ("/coordinator/status", "/world/status"))
+            latencies.append(result["latency"])
+            killed = result["killed"]
+            # While it is missing: the world pauses, the coordinator reports it, nothing halts.
+            time.sleep(2.0)
+            detected = killed + max(result["latency"].values())
+            quiet_from = detected + 0.5
+            assert monitor.steps_between(quiet_from, time.monotonic()) == [], "the world did not pause"
+            assert not monitor.halts
+            assert peer in _missing(monitor.latest("/coordinator/status"))
+            assert monitor.latest("/world/status").get("paused") == "True"
+            restarted = time.monotonic()
+            graph.start(name)
+            monitor.wait_for(lambda: monitor.steps_between(restarted, time.monotonic()), 30,
+                             "the world to step again")
+            log = monitor.wait_for(lambda: "resumed from" in graph.log(name) and graph.log(name), 10,
+                                   "the learner to say it resumed")
+            resumed_trials = int(re.search(r"resumed from \S+: (\d+) trials", log).group(1))
+            assert resumed_trials >= 10, log
+            threshold = done + 200
+            print(f"cycle {cycle}: killed {peer} after {done} trials, detection "
+                  + ", ".join(f"{t.split('/')[1]} {s:.2f} s" for t, s in result["latency"].items())
+                  + f", resumed at {resumed_trials} trials")
+        code = graph.wait("coordinator", timeout=180)
+        assert code == 0, graph.all_logs()
+        for name in ("world", "robot_0/learner", "robot_1/learner"):
+            assert graph.wait(name, timeout=30) == 0, graph.all_logs()
+    finally:
+        monitor.close()
+        graph.stop()
+    for values in latencies:
+        for topic, seconds in values.items():
+            assert seconds < DETECTION_BOUND_S, (topic, seconds)
+    summary = read_summary(graph.out)
+    assert summary["halt_reason"] == "all_start_states_solved"
+    assert abs(summary["v_pi_start"] - summary["v_star_start"]) <= EPSILON, summary
+    assert summary["reach_probability_pi"] >= 0.99
+    coordinator = graph.log("coordinator")
+    assert coordinator.count("took over") == 2, coordinator
+    assert "Traceback" not in graph.all_logs()
+
+
+def test_no_halt_is_declared_while_a_learner_is_missing(tmp_path, isolated):
+    """The wall-time budget runs out while robot 0's learner is dead: the halt waits for it."""
+    graph = Graph(tmp_path, [*TINY_GAME, "algorithm=iapq", "max_wall_time=2", "resume=true"], env=isolated)
+    monitor = Monitor()
+    try:
+        time.sleep(1.0)
+        graph.start_all()
+        _wait_trials(monitor, graph, 20)
+        result = _kill_and_measure(graph, monitor, "robot_0/learner", "robot_0", ("/coordinator/status",))
+        # 2 s of budget and the coordinator's 5 s grace for a trial that never ends are over.
+        time.sleep(8.0)
+        assert not monitor.halts, monitor.halts
+        assert graph.procs["coordinator"].poll() is None
+        assert "robot_0" in _missing(monitor.latest("/coordinator/status"))
+        restarted = time.monotonic()
+        graph.start("robot_0/learner")
+        assert graph.wait("coordinator", timeout=120) == 0, graph.all_logs()
+    finally:
+        monitor.close()
+        graph.stop()
+    assert monitor.halts and monitor.halts[0][0] > restarted
+    assert read_summary(graph.out)["halt_reason"] == "max_wall_time"
+    print(f"robot_0 missing after {result['latency']['/coordinator/status']:.2f} s; halted "
+          f"{monitor.halts[0][0] - restarted:.2f} s after it was restarted")
+
+
+def test_a_restarted_world_continues_the_run(tmp_path, isolated):
+    graph = Graph(tmp_path, [*TINY_GAME], env=isolated)
+    monitor = Monitor()
+    try:
+        time.sleep(1.0)
+        graph.start_all()
+        learner_pids = [graph.procs[f"robot_{j}/learner"].pid for j in (0, 1)]
+        done = _wait_trials(monitor, graph, 150)
+        before = monitor.wait_for(
+            lambda: (lambda v: all(v) and v)([int(monitor.latest(f"/robot_{j}/progress").get("iterations", 0))
+                                              for j in (0, 1)]), 10, "the learners' progress")
+        result = _kill_and_measure(graph, monitor, "world", "world", ("/coordinator/status",))
+        assert result["latency"]["/coordinator/status"] < DETECTION_BOUND_S, result
+        time.sleep(1.0)
+        assert not monitor.halts
+        graph.start("world")
+        assert graph.wait("coordinator", timeout=180) == 0, graph.all_logs()
+        for name in ("world", "robot_0/learner", "robot_1/learner"):
+            assert graph.wait(name, timeout=30) == 0, graph.all_logs()
+    finally:
+        monitor.close()
+        graph.stop()
+    print(f"world killed after {done} trials, detected in {result['latency']['/coordinator/status']:.2f} s")
+    # The same learner processes learned on: their counts went on from where they were.
+    assert [graph.procs[f"robot_{j}/learner"].pid for j in (0, 1)] == learner_pids
+    for j in (0, 1):
+        after = node_counters(graph.log(f"robot_{j}/learner"))["iterations"]
+        assert after > before[j] > 0
+    summary = read_summary(graph.out)
+    assert summary["halt_reason"] == "all_start_states_solved"
+    assert abs(summary["v_pi_start"] - summary["v_star_start"]) <= EPSILON, summary
+    assert "the world restarted" in graph.log("coordinator")
+    assert "Traceback" not in graph.all_logs()
+
+
+@pytest.mark.parametrize("plan", [
+    (("robot_0/learner", signal.SIGINT), ("robot_1/learner", signal.SIGTERM), ("world", signal.SIGINT),
+     ("coordinator", signal.SIGTERM)),
+    (("coordinator", signal.SIGINT), ("world", signal.SIGTERM), ("robot_1/learner", signal.SIGINT),
+     ("robot_0/learner", signal.SIGTERM)),
+], ids=["learners-first", "coordinator-first"])
+def test_sigint_and_sigterm_stop_any_node_cleanly(tmp_path, isolated, plan):
+    # IAPQ has no stopping rule: the run goes on until the signals.
+    graph = Graph(tmp_path, [*TINY_GAME, "algorithm=iapq", "checkpoint_interval=0"], env=isolated)
+    monitor = Monitor()
+    times = {}
+    try:
+        time.sleep(1.0)
+        graph.start_all()
+        _wait_trials(monitor, graph, 50)
+        for name, sig in plan:
+            sent = graph.signal(name, sig)
+            code = graph.wait(name, timeout=10)
+            times[name] = time.monotonic() - sent
+            assert code == 0, graph.log(name)
+    finally:
+        monitor.close()
+        graph.stop()
+    print("exit after signal: " + ", ".join(f"{n} {s:.2f} s" for n, s in times.items()))
+    for name, seconds in times.items():
+        assert seconds < SIGNAL_BOUND_S, (name, seconds)
+        for trace in ("Traceback", "Exception in", "Error occurred", "Failed to publish"):
+            assert trace not in graph.log(name), graph.log(name)
+    # Each learner wrote its checkpoint on the way out (checkpoint_interval 0: only then).
+    from liapq_ros.core.tables import load_checkpoint
+
+    for j in (0, 1):
+        log = graph.log(f"robot_{j}/learner")
+        assert "checkpoint saved to" in log, log
+        _, meta = load_checkpoint(graph.out / f"robot_{j}_tables.npz")
+        assert meta["iterations"] == node_counters(log)["iterations"] > 0
+        assert meta["node"]["halted"] is False
+
+
+@pytest.mark.parametrize("sig, expected", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_liapq_launch_stops_the_whole_graph(tmp_path, sig, expected):
+    env = isolated_env(PYTHONUNBUFFERED="1")
+    launch = subprocess.Popen([sys.executable, "-m", "liapq_ros.cli", "launch", "--out", str(tmp_path / "out"),
+                               *set_args([*TINY_GAME, "algorithm=iapq"])],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
+    pids, lines = {}, []
+    deadline = time.monotonic() + 120
+    import selectors
+
+    selector = selectors.DefaultSelector()
+    selector.register(launch.stderr, selectors.EVENT_READ)
+    stepping = False
+    while time.monotonic() < deadline and not stepping:
+        if selector.select(timeout=1.0):
+            line = launch.stderr.readline()
+            if not line:
+                break
+            lines.append(line)
+            match = re.match(r"\[launcher\] started (\S+) \(pid (\d+)\)", line)
+            if match:
+                pids[match.group(1)] = int(match.group(2))
+            stepping = "every learner is ready" in line
+    assert stepping and len(pids) == 4, "".join(lines)
+    time.sleep(1.0)
+    sent = time.monotonic()
+    launch.send_signal(sig)
+    try:
+        _, rest = launch.communicate(timeout=30)
+    finally:
+        if launch.poll() is None:
+            launch.kill()
+    elapsed = time.monotonic() - sent
+    print(f"liapq launch stopped {len(pids)} nodes in {elapsed:.2f} s after {signal.Signals(sig).name}")
+    assert launch.returncode == expected, "".join(lines) + rest
+    assert elapsed < LAUNCH_STOP_BOUND_S
+    assert not [name for name, pid in pids.items() if proc_alive(pid)]
+    assert "Traceback" not in rest
+    assert "sending SIGKILL" not in rest and "sending SIGTERM" not in rest, rest
