@@ -52,11 +52,11 @@ def _launch_log_of(stderr: str, node: str) -> str:
 def test_injected_bad_messages_are_dropped_and_change_nothing(tmp_path):
     env = isolated_env()
     out = tmp_path / "ros"
+    injector = subprocess.Popen([sys.executable, __file__, "inject", "--seconds", "140"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
     graph = subprocess.Popen([sys.executable, "-m", "liapq_ros.cli", "launch", "--json", "--out", str(out),
                               *set_args(TINY_GAME)],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
-    injector = subprocess.Popen([sys.executable, __file__, "inject", "--seconds", "140"],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
     try:
         stdout, stderr = graph.communicate(timeout=150)
     finally:
@@ -169,12 +169,11 @@ def inject(seconds: float, num_robots: int = 2) -> dict:
     executor = rclpy.executors.SingleThreadedExecutor()
     executor.add_node(node)
     deadline = time.monotonic() + seconds
-    while not real_steps and time.monotonic() < deadline:      # inject only once the run is going
+    while not real_steps and not halted and time.monotonic() < deadline:   # inject once the run is going
         executor.spin_once(timeout_sec=0.05)
     history = []
     n = num_robots
     start_cells = [v for cell in game.decode_state(game.start_state) for v in cell]
-    far = game.encode_cells([c for c in reversed(game.robot_cells(game.start_state))])   # the robots swapped
     while not halted and time.monotonic() < deadline:
         for _ in range(500):                    # take in what came (our own messages too)
             executor.spin_once(timeout_sec=0.0)
@@ -213,16 +212,18 @@ def inject(seconds: float, num_robots: int = 2) -> dict:
         send("step_future_step", "step", floats(future))
         start = list(encode_step(game, StepLike.start(latest, trial + FAR, game.start_state, n)).data)
         send("step_future_trial", "step", floats(start))
-        jump = list(data)                        # the next step, starting elsewhere
+        # Fakes that no timing can make possible: robot 0 jumps two cells or more.
+        jumped = jump_away(game, latest.state)
+        jump = list(data)                        # the next step, starting where robot 0 cannot be
         jump[1] = step + 1
-        jump[2:2 + 2 * n] = [v for cell in game.decode_state(far) for v in cell] \
-            if far != latest.next_state else [0, 1] * n
+        jump[2:2 + 2 * n] = [v for cell in game.decode_state(jump_away(game, latest.next_state)) for v in cell]
+        jump[2 + 4 * n:2 + 6 * n] = [v for cell in game.decode_state(jumped) for v in cell]
+        jump[-2] = float(game.is_terminal(jumped))
         send("step_does_not_continue", "step", floats(jump))
         teleport = list(data)                   # this step with an impossible next state
-        teleport[2 + 4 * n:2 + 6 * n] = [v for cell in game.decode_state(far) for v in cell]
-        teleport[-2] = float(game.is_terminal(far))
-        if far != latest.next_state:
-            send("step_impossible_outcome", "step", floats(teleport))
+        teleport[2 + 4 * n:2 + 6 * n] = [v for cell in game.decode_state(jumped) for v in cell]
+        teleport[-2] = float(game.is_terminal(jumped))
+        send("step_impossible_outcome", "step", floats(teleport))
         send("step_duplicate", "step", floats(data))
         # --- /robot_j/action: the world must drop all of these ---
         for j in range(n):
@@ -274,6 +275,18 @@ def inject(seconds: float, num_robots: int = 2) -> dict:
     node.destroy_node()
     rclpy.try_shutdown()
     return sent
+
+
+def jump_away(game, state: int) -> int:
+    """``state`` with robot 0 moved to a cell at least two moves from its own."""
+    cells = list(game.robot_cells(state))
+    x, y = game.cell_of(cells[0])
+    for candidate in range(game.num_cells):
+        cx, cy = game.cell_of(candidate)
+        if abs(cx - x) + abs(cy - y) >= 2 and candidate not in cells[1:]:
+            cells[0] = candidate
+            return game.encode_cells(cells)
+    raise AssertionError("the grid is too small")
 
 
 class StepLike:

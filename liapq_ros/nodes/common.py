@@ -384,15 +384,25 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
         precheck_parameter_files(argv)
         from . import release_early_handlers
 
-        release_early_handlers()        # rclpy.init installs its own
-        rclpy.init(args=argv)
+        release_early_handlers()
+        # Our own SIGINT/SIGTERM handlers only ask the loop below to stop: rclpy's would shut
+        # the context down under a running callback or a message take, which then fails
+        # with a traceback. The loop wakes at least every 0.1 s, so the node ends promptly.
+        import signal
+
+        from rclpy.signals import SignalHandlerOptions
+
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+        stop_requested: list[int] = []
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda signum, _frame: stop_requested.append(signum))
         node = make_node(argv)
         # The events executor turns a lock-step round around 2-4 times faster than the
         # SingleThreadedExecutor here (benchmarks/bench_ros_lockstep_baseline.py). It must
         # always be spun with a finite timeout: without one it cannot be interrupted.
         executor = EventsExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not node.done:
+        while rclpy.ok() and not node.done and not stop_requested:
             try:
                 executor.spin_once(timeout_sec=0.1)
             except Exception:
