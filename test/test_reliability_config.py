@@ -52,6 +52,15 @@ def assert_refused(result, elapsed, *names, code=2, only_line=True):
 
 LEARNER_0 = ("learner_node", "-r", "__ns:=/robot_0")
 
+_QUICK_ENV: dict = {}
+
+
+def quick_env() -> dict:
+    """One ROS domain for the nodes of this module that are refused before they meet anyone."""
+    if not _QUICK_ENV:
+        _QUICK_ENV.update(isolated_env())
+    return dict(_QUICK_ENV)
+
 
 @pytest.mark.parametrize("case, ros_args, names", [
     ("params file is not YAML", ["--params-file", "BAD_YAML"], ["BAD_YAML", "not valid YAML"]),
@@ -78,15 +87,15 @@ def test_a_learner_refuses_bad_configuration(tmp_path, case, ros_args, names):
     typo.write_text("/robot_0/learner:\n  ros__parameters:\n    explorationn: 0.2\n")
     subst = {"BAD_YAML": str(bad), "TYPO_FILE": str(typo)}
     args = [subst.get(a, a) for a in ros_args]
-    result, elapsed = run_timed(node_command(*LEARNER_0, *args), isolated_env())
+    result, elapsed = run_timed(node_command(*LEARNER_0, *args), quick_env())
     assert_refused(result, elapsed, *[subst.get(n, n) for n in names])
 
 
 @pytest.mark.parametrize("module", ["world_node", "coordinator_node"])
 def test_world_and_coordinator_refuse_bad_configuration(module):
-    result, elapsed = run_timed(node_command(module, "--params-file", GAME, "-p", "discount:=1.0"), isolated_env())
+    result, elapsed = run_timed(node_command(module, "--params-file", GAME, "-p", "discount:=1.0"), quick_env())
     assert_refused(result, elapsed, "discount", "(0, 1)")
-    result, elapsed = run_timed(node_command(module, "--params-file", "/nonexistent.yaml"), isolated_env())
+    result, elapsed = run_timed(node_command(module, "--params-file", "/nonexistent.yaml"), quick_env())
     assert_refused(result, elapsed, "/nonexistent.yaml")
 
 
@@ -95,14 +104,14 @@ def test_robot_files_that_do_not_fit_together(tmp_path):
     wrong = tmp_path / "robot_1.yaml"
     wrong.write_text("/robot_1/learner:\n  ros__parameters:\n    robot_index: 0\n")
     result, elapsed = run_timed(node_command("learner_node", "-r", "__ns:=/robot_1", "--params-file", GAME,
-                                             "--params-file", str(wrong)), isolated_env())
+                                             "--params-file", str(wrong)), quick_env())
     assert_refused(result, elapsed, "robot_index", "robot_1")
     # A robot index beyond the number of robots (2 robots: 0 and 1).
     result, elapsed = run_timed(node_command("learner_node", "-r", "__ns:=/robot_2", "--params-file", GAME),
-                                isolated_env())
+                                quick_env())
     assert_refused(result, elapsed, "robot_index", "[0, 1]")
     result, elapsed = run_timed(node_command("learner_node", "-r", "__ns:=/spare", "--params-file", GAME,
-                                             "-p", "robot_index:=7"), isolated_env())
+                                             "-p", "robot_index:=7"), quick_env())
     assert_refused(result, elapsed, "robot_index", "[0, 1]")
     # liapq launch checks the same before starting anything.
     from rosgraph_util import liapq

@@ -229,6 +229,53 @@ def test_sigint_and_sigterm_stop_any_node_cleanly(tmp_path, isolated, plan):
         assert meta["node"]["halted"] is False
 
 
+def _catches_sigterm(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as handle:
+            for line in handle:
+                if line.startswith("SigCgt:"):
+                    return bool(int(line.split()[1], 16) & (1 << (signal.SIGTERM - 1)))
+    except OSError:
+        pass
+    return False
+
+
+def test_a_signal_at_any_moment_of_start_up_ends_a_node_quietly(tmp_path):
+    """Also while Python is still importing rclpy, or ROS is starting: exit 0, no traceback."""
+    from test_reliability_support import node_command
+
+    env = isolated_env()
+    game = str(REPO / "config" / "default_game.yaml")
+    modules = [("world_node",), ("coordinator_node",), ("learner_node", "-r", "__ns:=/robot_0")]
+    results = []
+    for k, delay in enumerate([0.0, 0.1, 0.25, 0.4, 0.55, 0.7, 1.0, 1.3]):
+        module = modules[k % 3]
+        sig = (signal.SIGINT, signal.SIGTERM)[k % 2]
+        proc = subprocess.Popen(node_command(*module, "--params-file", game), stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
+        started = time.monotonic()
+        # From the moment the node's own code runs (it catches SIGTERM from then on); before
+        # that the interpreter starts and the wheels' bootstrapper re-executes it.
+        while not _catches_sigterm(proc.pid) and time.monotonic() - started < 10:
+            time.sleep(0.002)
+        time.sleep(max(0.0, delay - (time.monotonic() - started)) + random.uniform(0.0, 0.1))
+        sent = time.monotonic()
+        proc.send_signal(sig)
+        try:
+            out, err = proc.communicate(timeout=10)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+        elapsed = time.monotonic() - sent
+        results.append(f"{module[0]} {signal.Signals(sig).name} at {delay:.2f} s: {proc.returncode} in {elapsed:.2f} s")
+        assert proc.returncode == 0, (module, delay, err)
+        assert elapsed < SIGNAL_BOUND_S
+        for trace in ("Traceback", "Exception in", "Error occurred"):
+            assert trace not in err + out, (module, delay, err)
+    print("; ".join(results))
+
+
 @pytest.mark.parametrize("sig, expected", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_liapq_launch_stops_the_whole_graph(tmp_path, sig, expected):
     env = isolated_env(PYTHONUNBUFFERED="1")

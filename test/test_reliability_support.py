@@ -40,7 +40,10 @@ def isolated_env(**extra) -> dict:
     """
     import random
 
-    free = [d for d in range(201, 233) if d not in _USED_DOMAINS] or list(range(201, 233))
+    free = [d for d in range(201, 233) if d not in _USED_DOMAINS]
+    if not free:                    # all used: start over, the oldest ones are quiet by now
+        _USED_DOMAINS.clear()
+        free = list(range(201, 233))
     domain = random.SystemRandom().choice(free)
     _USED_DOMAINS.add(domain)
     return ros_env(ROS_DOMAIN_ID=str(domain), **extra)

@@ -1,11 +1,11 @@
 """The ROS nodes of the graph: world, learner (one per robot), coordinator.
 
 A node process ends quietly, with status 0, on SIGINT or SIGTERM at any moment of its
-life: :func:`common.run_node` relies on rclpy's handlers once ROS is initialized, and
-before that (Python spends about half a second importing rclpy) the handlers installed
-here end the process with ``SystemExit(0)`` instead of a ``KeyboardInterrupt`` traceback.
+life: :func:`common.run_node` installs handlers that stop its spin loop before ROS starts,
+and before that (Python spends about half a second importing rclpy) the handlers installed
+here end the process at once with status 0 instead of a ``KeyboardInterrupt`` traceback.
 They are installed only in a node process (``--ros-args`` on its command line) and only
-over Python's default handlers.
+over Python's default (or an inherited "ignore") disposition.
 """
 
 import signal as _signal
@@ -15,7 +15,16 @@ _EARLY = {}
 
 
 def _quiet_exit(signum, frame):  # noqa: ARG001 - signal handler signature
-    raise SystemExit(0)
+    # Nothing is set up yet (no ROS context, no file open for writing): leave at once. An
+    # exception here could surface inside an extension module's import as another error.
+    import os
+
+    for stream in (_sys.stdout, _sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001 - exiting anyway
+            pass
+    os._exit(0)
 
 
 def _install_early_handlers() -> None:
@@ -25,13 +34,15 @@ def _install_early_handlers() -> None:
         return
     defaults = {_signal.SIGINT: _signal.default_int_handler, _signal.SIGTERM: _signal.SIG_DFL}
     for sig, default in defaults.items():
-        if _signal.getsignal(sig) is default:
+        # Also over an inherited SIG_IGN (a shell's background job ignores SIGINT): rclpy's
+        # handlers take SIGINT and SIGTERM over anyway once it is initialized.
+        if _signal.getsignal(sig) in (default, _signal.SIG_DFL, _signal.SIG_IGN):
             _signal.signal(sig, _quiet_exit)
             _EARLY[sig] = default
 
 
 def release_early_handlers() -> None:
-    """Give SIGINT and SIGTERM back to Python's defaults (rclpy installs its own on init)."""
+    """Give SIGINT and SIGTERM back to Python's defaults (the caller installs its own next)."""
     for sig, default in list(_EARLY.items()):
         if _signal.getsignal(sig) is _quiet_exit:
             _signal.signal(sig, default)

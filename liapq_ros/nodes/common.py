@@ -367,8 +367,8 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
     """main() of every node: init, spin until the node is done, shut down, exit code.
 
     A user mistake (ParameterError) prints one line and exits 2 at once; Ctrl-C and
-    SIGTERM (rclpy's default signal handlers shut the context down) end the node cleanly
-    with 0 after its ``shutdown_hook``.
+    SIGTERM stop the spin loop (rclpy's own signal handlers are off) and end the node
+    cleanly with 0 after its ``shutdown_hook``.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -384,18 +384,19 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
         precheck_parameter_files(argv)
         from . import release_early_handlers
 
-        release_early_handlers()
         # Our own SIGINT/SIGTERM handlers only ask the loop below to stop: rclpy's would shut
         # the context down under a running callback or a message take, which then fails
         # with a traceback. The loop wakes at least every 0.1 s, so the node ends promptly.
+        # They replace the early handlers with no gap in between, before ROS starts.
         import signal
 
         from rclpy.signals import SignalHandlerOptions
 
-        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
         stop_requested: list[int] = []
+        release_early_handlers()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda signum, _frame: stop_requested.append(signum))
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
         node = make_node(argv)
         # The events executor turns a lock-step round around 2-4 times faster than the
         # SingleThreadedExecutor here (benchmarks/bench_ros_lockstep_baseline.py). It must
