@@ -27,13 +27,43 @@ def require_rclpy():
 
 
 _DOMAIN = None
+_HELD_DOMAINS: dict[int, object] = {}     # domain id -> its open lock file (held until exit)
+
+
+def reserve_domain(candidates) -> int:
+    """A ROS_DOMAIN_ID from ``candidates`` that no other test run on this machine holds.
+
+    Each test process holds an exclusive ``flock`` on a file per domain it uses until it
+    exits, so two test runs on one machine (a CI clone beside a developer's run) never
+    share a domain. Raises RuntimeError when every candidate is taken (also by this run).
+    """
+    import fcntl
+    import tempfile
+
+    lock_dir = Path(tempfile.gettempdir()) / "liapq_ros_test_domains"
+    lock_dir.mkdir(exist_ok=True)
+    order = list(candidates)
+    random.SystemRandom().shuffle(order)
+    for domain in order:
+        if domain in _HELD_DOMAINS:
+            continue
+        handle = open(lock_dir / f"{domain}.lock", "a")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        _HELD_DOMAINS[domain] = handle
+        return domain
+    raise RuntimeError(f"no free ROS domain among {sorted(order)}: other test runs on this machine "
+                       f"(or this one) hold them all")
 
 
 def ros_domain_id() -> int:
-    """One ROS_DOMAIN_ID for this test run, drawn at random so parallel runs do not meet."""
+    """One ROS_DOMAIN_ID (1-200) for this test run, held so parallel runs do not meet."""
     global _DOMAIN
     if _DOMAIN is None:
-        _DOMAIN = random.SystemRandom().randint(1, 200)
+        _DOMAIN = reserve_domain(range(1, 201))
     return _DOMAIN
 
 

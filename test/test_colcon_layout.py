@@ -195,7 +195,7 @@ def test_installed_executables_run_the_default_scenario_to_its_halt(install_pref
     """lib/liapq_ros/{world,learner,coordinator} with share/liapq_ros/config, as
     ``ros2 run liapq_ros <node> --ros-args --params-file ...`` would start them."""
     import json
-    import random
+    from rosgraph_util import ros_domain_id
 
     from liapq_ros.launcher import run_graph
 
@@ -214,7 +214,7 @@ def test_installed_executables_run_the_default_scenario_to_its_halt(install_pref
                          '--params-file', str(config / 'coordinator.yaml'), *results]),
     ]
     env = installed_env(install_prefix)
-    env['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(1, 200))
+    env['ROS_DOMAIN_ID'] = str(ros_domain_id())
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env['PYTHONPATH'] = str(_site_packages(install_prefix))   # the install tree only, not the source
     log = tmp_path / 'graph.log'

@@ -188,3 +188,70 @@ def test_expected_steps_of_the_optimum_ignore_states_it_never_visits():
     evaluation = evaluate_joint_policy(game, lambda s: int(optimum.policy[s]))
     assert evaluation.expected_steps == 1.0
     assert optimum.expected_steps == pytest.approx(1.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("p", [1e-3, 1e-4])
+def test_a_policy_that_arrives_very_slowly_is_evaluated_exactly(p):
+    # The optimum of parallel_game with a tiny success probability: the fixed-point
+    # iterations for the reach probability and the steps would need ~30 / p sweeps (the
+    # increments shrink like q^k); the evaluator solves these chains directly instead.
+    game = parallel_game(p)
+    q = 1.0 - p
+    v1 = R / (1 - GAMMA * q)
+    v2 = (R + 2 * GAMMA * p * q * v1) / (1 - GAMMA * q * q)
+    t2 = (1 + 2 * q) / (1 - q * q)
+    evaluation = evaluate_joint_policy(game, lambda s: game.encode_action([E, E]))
+    assert evaluation.start_value == pytest.approx(v2, abs=1e-10)
+    assert evaluation.reach_probability == pytest.approx(1.0, abs=1e-9)
+    assert evaluation.expected_steps == pytest.approx(t2, rel=1e-9)
+    assert evaluation.reachable_states == 4
+
+
+def test_direct_and_iterative_evaluations_agree():
+    # Random policies on a small game, some that arrive, some that do not: the direct
+    # solve gives what the fixed-point iterations converge to.
+    from liapq_ros.core import evaluation as ev
+
+    game = GridGame(3, 2, ((0, 0), (2, 0)), ((2, 1), (0, 1)), success_probability=0.8)
+    optimum = solve_team_optimum(game)
+    rng = np.random.default_rng(1)
+    compared = 0
+    for _ in range(30):
+        # The optimum, with a random joint action in about a third of the states.
+        table = np.where(rng.random(game.num_joint_states) < 0.3,
+                         rng.integers(game.num_joint_actions, size=game.num_joint_states), optimum.policy)
+        iterative = evaluate_joint_policy(game, lambda s: int(table[s]))
+        if iterative.reach_probability == 0.0:
+            continue
+        index, nxt, prob, reward, terminal = _chain_of(game, table)
+        reach, arrivals = ev._solve_reach_and_arrivals(nxt, prob, terminal)
+        assert reach[0] == pytest.approx(iterative.reach_probability, abs=1e-11)
+        assert arrivals[0] / reach[0] == pytest.approx(iterative.expected_steps, abs=1e-7)
+        compared += 1
+    assert compared >= 10
+
+
+def _chain_of(game, table):
+    """The Markov chain of a joint policy table, in evaluate_joint_policy's state order."""
+    start = game.start_state
+    index, order, rows = {start: 0}, [start], []
+    k = 0
+    while k < len(order):
+        state = order[k]
+        k += 1
+        outcomes = []
+        for prob, nxt, rewards in game.transitions(state, game.decode_action(int(table[state]))):
+            if nxt not in index:
+                index[nxt] = len(order)
+                order.append(nxt)
+            outcomes.append((prob, index[nxt], sum(rewards) / len(rewards)))
+        rows.append(outcomes)
+    width = max(len(r) for r in rows)
+    nxt = np.zeros((len(order), width), dtype=np.int64)
+    prob = np.zeros((len(order), width))
+    reward = np.zeros(len(order))
+    for i, outcomes in enumerate(rows):
+        for w, (p, j, r) in enumerate(outcomes):
+            nxt[i, w], prob[i, w] = j, p
+            reward[i] += p * r
+    return index, nxt, prob, reward, index[game.terminal_state]

@@ -138,10 +138,14 @@ def test_an_integer_for_a_number_is_that_number(tmp_path):
     old = os.environ.get("ROS_DOMAIN_ID")
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     try:
-        rclpy.init(context=context)
+        rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
         node = rclpy.create_node("param_probe", context=context)
         client = node.create_client(GetParameters, "/robot_0/learner/get_parameters")
-        assert client.wait_for_service(timeout_sec=20), "the learner's parameter service did not appear"
+        if not client.wait_for_service(timeout_sec=20):
+            proc.kill()
+            out, err = proc.communicate()
+            pytest.fail(f"the learner's parameter service did not appear (learner exit {proc.returncode}): "
+                        f"{err[-2000:]}")
         future = client.call_async(GetParameters.Request(names=["epsilon", "learning_rate_decay"]))
         executor = rclpy.executors.SingleThreadedExecutor(context=context)
         executor.add_node(node)
@@ -191,7 +195,7 @@ def _wait_for_coordinator(env):
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     context = rclpy.Context()
     try:
-        rclpy.init(context=context)
+        rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
         node = rclpy.create_node("game_probe", context=context)
         got = []
         node.create_subscription(String, GAME_TOPIC, got.append, LATCHED_QOS)

@@ -29,23 +29,27 @@ GRAPH_FILES = [CONFIG / "default_game.yaml", CONFIG / "robot_0.yaml", CONFIG / "
 NODE_NAMES = ("world", "robot_0/learner", "robot_1/learner", "coordinator")
 
 
-_USED_DOMAINS: set[int] = set()
+_USED_DOMAINS: list[int] = []
 
 
 def isolated_env(**extra) -> dict:
-    """:func:`ros_env` on a ROS domain of its own (201-232, distinct within this test run).
+    """:func:`ros_env` on a ROS domain of its own (201-232, distinct within this test run
+    and from every other test run on the machine, see :func:`rosgraph_util.reserve_domain`).
 
-    Tests that kill nodes leave their DDS participants announced for 20 s; a domain per
-    test keeps them out of the next test.
+    Tests that kill nodes leave their DDS participants announced for a while; a domain per
+    test keeps them out of the next test. Once this run holds every free one it reuses its
+    least recently used domain (its participants have long been forgotten by then).
     """
-    import random
+    from rosgraph_util import reserve_domain
 
-    free = [d for d in range(201, 233) if d not in _USED_DOMAINS]
-    if not free:                    # all used: start over, the oldest ones are quiet by now
-        _USED_DOMAINS.clear()
-        free = list(range(201, 233))
-    domain = random.SystemRandom().choice(free)
-    _USED_DOMAINS.add(domain)
+    fresh = [d for d in range(201, 233) if d not in _USED_DOMAINS]
+    try:
+        domain = reserve_domain(fresh)
+    except RuntimeError:
+        if not _USED_DOMAINS:
+            raise
+        domain = _USED_DOMAINS.pop(0)
+    _USED_DOMAINS.append(domain)
     return ros_env(ROS_DOMAIN_ID=str(domain), **extra)
 
 

@@ -79,7 +79,8 @@ def evaluate_joint_policy(game: GridGame, policy: Callable[[int], int], start: i
 
     The states reachable from ``start`` are found by search over the exact transitions;
     then V^pi, the probability of reaching the terminal state and the expected number of
-    steps are solved on that set by fixed-point iteration.
+    steps are solved on that set by fixed-point iteration, or by direct linear solves
+    where the iteration converges too slowly (a policy that rarely arrives).
     """
     start = game.start_state if start is None else start
     index = {start: 0}
@@ -108,23 +109,43 @@ def evaluate_joint_policy(game: GridGame, policy: Callable[[int], int], start: i
             prob[i, w] = p
             reward[i] += p * r
     terminal_index = index.get(game.terminal_state)
+    return evaluate_markov_chain(nxt, prob, reward, game.discount, terminal_index, tolerance, max_iterations)
 
-    value = _fixed_point(lambda v: reward + game.discount * (prob * v[nxt]).sum(axis=1), n_states,
-                         tolerance, max_iterations)
+
+#: A fixed point that has not converged after this many sweeps is replaced by a direct
+#: solve when the chain is small enough (slowly leaking loops: a policy that rarely arrives).
+ITERATIVE_SWEEPS = 20_000
+#: Largest chain solved directly (a dense LU factorization: ~1 s at 4,096 states).
+DIRECT_SOLVE_STATES = 6_000
+
+
+def evaluate_markov_chain(nxt: np.ndarray, prob: np.ndarray, reward: np.ndarray, gamma: float,
+                          terminal_index: int | None, tolerance: float = 1e-12,
+                          max_iterations: int = 1_000_000) -> PolicyEvaluation:
+    """V, reach probability and expected steps from state 0 of a Markov chain.
+
+    ``nxt[i, w]`` and ``prob[i, w]`` are the successors of state i and their probabilities
+    (padding entries have probability 0), ``reward[i]`` the expected reward in state i,
+    ``terminal_index`` the absorbing terminal state (None: not reachable).
+
+    Fixed-point iterations first; a reach or step count that has not converged after
+    :data:`ITERATIVE_SWEEPS` sweeps is solved directly (when the chain has at most
+    :data:`DIRECT_SOLVE_STATES` states), else iterated on up to ``max_iterations``.
+    """
+    n_states = nxt.shape[0]
+    value, _ = _fixed_point(lambda v: reward + gamma * (prob * v[nxt]).sum(axis=1), n_states,
+                            tolerance, max_iterations)
     if terminal_index is None:
         return PolicyEvaluation(float(value[0]), float("inf"), 0.0, n_states)
     goal = np.zeros(n_states)
     goal[terminal_index] = 1.0
+    direct = n_states <= DIRECT_SOLVE_STATES
+    sweeps = min(max_iterations, ITERATIVE_SWEEPS) if direct else max_iterations
 
     def reach_step(x):
         out = (prob * x[nxt]).sum(axis=1)
         out[terminal_index] = 1.0
         return out
-
-    reach = _fixed_point(reach_step, n_states, 1e-13, max_iterations, start_value=goal)
-    reach_probability = float(min(1.0, reach[0]))
-    if reach_probability <= 0.0:
-        return PolicyEvaluation(float(value[0]), float("inf"), 0.0, n_states)
 
     # E[T 1{reach}]: g(s) = sum_s' p(s'|s) (reach(s') + g(s')), g = 0 at the terminal state;
     # divided by the reach probability it is the expected number of steps of the runs
@@ -134,16 +155,58 @@ def evaluate_joint_policy(game: GridGame, policy: Callable[[int], int], start: i
         out[terminal_index] = 0.0
         return out
 
-    steps = float(_fixed_point(steps_step, n_states, 1e-10, max_iterations)[0]) / reach_probability
+    reach, converged = _fixed_point(reach_step, n_states, 1e-13, sweeps, start_value=goal)
+    if not converged and direct:
+        reach, arrivals = _solve_reach_and_arrivals(nxt, prob, terminal_index)
+    elif float(min(1.0, reach[0])) > 0.0:
+        arrivals, converged = _fixed_point(steps_step, n_states, 1e-10, sweeps)
+        if not converged and direct:
+            reach, arrivals = _solve_reach_and_arrivals(nxt, prob, terminal_index)
+    reach_probability = float(min(1.0, reach[0]))
+    if reach_probability <= 0.0:
+        return PolicyEvaluation(float(value[0]), float("inf"), 0.0, n_states)
+    steps = float(arrivals[0]) / reach_probability
     return PolicyEvaluation(float(value[0]), steps, reach_probability, n_states)
 
 
+def _solve_reach_and_arrivals(nxt: np.ndarray, prob: np.ndarray, terminal: int) -> tuple[np.ndarray, np.ndarray]:
+    """Reach probability and E[T 1{reach}] of every state by direct linear solves.
+
+    Only the states that can reach the terminal state enter the systems: on them the
+    chain restricted away from the terminal state is transient, so I - P is invertible.
+    """
+    n_states = nxt.shape[0]
+    rows = np.repeat(np.arange(n_states), nxt.shape[1])
+    transition = np.zeros((n_states, n_states))
+    np.add.at(transition, (rows, nxt.ravel()), prob.ravel())
+    can_reach = np.zeros(n_states, dtype=bool)
+    can_reach[terminal] = True
+    frontier = np.array([terminal])
+    predecessors = transition.T > 0.0
+    while frontier.size:
+        found = np.flatnonzero(predecessors[frontier].any(axis=0) & ~can_reach)
+        can_reach[found] = True
+        frontier = found
+    live = np.flatnonzero(can_reach)
+    live = live[live != terminal]
+    reach = np.zeros(n_states)
+    reach[terminal] = 1.0
+    arrivals = np.zeros(n_states)
+    if live.size:
+        system = np.eye(live.size) - transition[np.ix_(live, live)]
+        reach[live] = np.linalg.solve(system, transition[live, terminal])
+        arrivals[live] = np.linalg.solve(system, transition[live] @ reach)
+    return reach, arrivals
+
+
 def _fixed_point(update, size: int, tolerance: float, max_iterations: int,
-                 start_value: np.ndarray | None = None) -> np.ndarray:
+                 start_value: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+    """Iterate ``update`` from ``start_value`` (zeros) until a sweep changes less than
+    ``tolerance``; the last iterate and whether it converged."""
     x = np.zeros(size) if start_value is None else start_value
     for _ in range(max_iterations):
         new_x = update(x)
         if np.max(np.abs(new_x - x)) < tolerance:
-            return new_x
+            return new_x, True
         x = new_x
-    return x
+    return x, False

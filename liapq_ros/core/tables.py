@@ -15,7 +15,7 @@ import tempfile
 import zipfile
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO, Callable
 
 import numpy as np
 
@@ -173,13 +173,20 @@ def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
     return meta
 
 
-def atomic_write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
+def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
+    """Replace ``path`` atomically with what ``write`` writes to a binary file handle.
+
+    The data goes to a temporary file in the same directory, which is fsynced and then
+    ``os.replace``d over ``path`` (and the directory fsynced): a reader, also after a
+    crash at any moment, finds the old file or the new one, never a part of it. A failed
+    ``write`` leaves ``path`` as it was and removes the temporary file.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as handle:
-            np.savez(handle, **arrays)
+            write(handle)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
@@ -189,24 +196,16 @@ def atomic_write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
         raise
     _fsync_directory(path.parent)
     return path
+
+
+def atomic_write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
+    """Save ``arrays`` as an uncompressed ``.npz`` at ``path`` with :func:`atomic_write`."""
+    return atomic_write(path, lambda handle: np.savez(handle, **arrays))
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    _fsync_directory(path.parent)
-    return path
+    """Write ``text`` (UTF-8) to ``path`` with :func:`atomic_write`."""
+    return atomic_write(path, lambda handle: handle.write(text.encode("utf-8")))
 
 
 def _fsync_directory(directory: Path) -> None:

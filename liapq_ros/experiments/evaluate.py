@@ -4,16 +4,14 @@ It computes exactly what :meth:`liapq_ros.core.referee.TrialReferee.evaluate` co
 (SPEC section 5): in each joint state each learner plays its greedy action against the
 whole history H_j(s) if it has learned in s, and its relaxation's greedy action otherwise;
 the joint policy is evaluated on the states it can reach from s0, by direct sparse linear
-solves when scipy is installed (the core's fixed-point iterations, with its tolerances,
-otherwise), giving the values :func:`liapq_ros.core.evaluation.evaluate_joint_policy`
-converges to.
+solves when scipy is installed (the core's chain evaluator,
+:func:`liapq_ros.core.evaluation.evaluate_markov_chain`, otherwise), giving the values of
+:func:`liapq_ros.core.evaluation.evaluate_joint_policy`.
 
 The differences are only in speed: the successors come from the vectorized joint model
-(built once per game), the greedy actions are computed only in the reachable states
-(not over every learner's whole table), and the fixed points are replaced by linear
-solves, which matters for policies with slowly leaking loops. A test checks that both
-evaluators agree. For joint models too large to build, the referee's
-evaluator is used.
+(built once per game), and the greedy actions are computed only in the reachable states
+(not over every learner's whole table). A test checks that both evaluators agree. For
+joint models too large to build, the referee's evaluator is used.
 """
 
 from __future__ import annotations
@@ -22,7 +20,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..core.evaluation import MAX_MODEL_ENTRIES, PolicyEvaluation
+from ..core.evaluation import MAX_MODEL_ENTRIES, PolicyEvaluation, evaluate_markov_chain
 from ..core.game import NUM_ACTIONS, GridGame
 from ..core.relaxation import solve_relaxation
 
@@ -98,8 +96,10 @@ class FastPolicyEvaluator:
         reward = self.reward[states, actions] @ self.probability     # expected team reward
         n_states = states.size
         t = int(index[terminal])
-        solver = _solve_sparse if self.use_sparse else _solve_iterative
-        value, steps, reach = solver(nxt, self.probability, reward, game.discount, t)
+        if not self.use_sparse:
+            return evaluate_markov_chain(nxt, np.ascontiguousarray(prob), reward, game.discount,
+                                         t if t >= 0 else None)
+        value, steps, reach = _solve_sparse(nxt, self.probability, reward, game.discount, t)
         return PolicyEvaluation(value, steps, reach, n_states)
 
 
@@ -145,44 +145,3 @@ def _solve_sparse(nxt: np.ndarray, probability: np.ndarray, reward: np.ndarray, 
     if reach_probability <= 0.0:
         return v0, float("inf"), 0.0
     return v0, float(g[0]) / reach_probability, reach_probability
-
-
-def _solve_iterative(nxt: np.ndarray, probability: np.ndarray, reward: np.ndarray, gamma: float,
-                     t: int) -> tuple[float, float, float]:
-    """The core evaluator's fixed-point iterations (used when scipy is not installed)."""
-    n_states = nxt.shape[0]
-    prob = np.broadcast_to(probability, nxt.shape)
-    value = _fixed_point(lambda v: reward + gamma * (prob * v[nxt]).sum(axis=1), n_states, 1e-12, 1_000_000)
-    if t < 0:
-        return float(value[0]), float("inf"), 0.0
-    goal = np.zeros(n_states)
-    goal[t] = 1.0
-
-    def reach_step(x):
-        out = (prob * x[nxt]).sum(axis=1)
-        out[t] = 1.0
-        return out
-
-    reach = _fixed_point(reach_step, n_states, 1e-13, 1_000_000, start_value=goal)
-    reach_probability = float(min(1.0, reach[0]))
-    if reach_probability <= 0.0:
-        return float(value[0]), float("inf"), 0.0
-
-    def steps_step(x):
-        out = (prob * (reach[nxt] + x[nxt])).sum(axis=1)
-        out[t] = 0.0
-        return out
-
-    steps = float(_fixed_point(steps_step, n_states, 1e-10, 1_000_000)[0]) / reach_probability
-    return float(value[0]), steps, reach_probability
-
-def _fixed_point(update, size: int, tolerance: float, max_iterations: int,
-                 start_value: np.ndarray | None = None) -> np.ndarray:
-    """The same iteration as the core evaluator's (kept here so the two stay independent)."""
-    x = np.zeros(size) if start_value is None else start_value
-    for _ in range(max_iterations):
-        new_x = update(x)
-        if np.max(np.abs(new_x - x)) < tolerance:
-            return new_x
-        x = new_x
-    return x
