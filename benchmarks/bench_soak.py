@@ -4,6 +4,7 @@
     python benchmarks/bench_soak.py                  # 10 minutes
     python benchmarks/bench_soak.py --minutes 2 --sample 10
     python benchmarks/bench_soak.py --params-file config/paper_p08.yaml --json
+    python benchmarks/bench_soak.py --set epsilon=0.01   # one run that learns for ~13 minutes
 
 Runs ``liapq launch`` on ``config/paper_p099.yaml`` (plus the robot and coordinator
 files) with ``max_wall_time`` set to what is left of the N minutes. A LIAPQ run that halts
@@ -13,7 +14,9 @@ the last interval, the trials, each learner's known states, and the resident mem
 (``VmRSS`` of ``/proc/<pid>/status``) of every node. At the end of each run it checks
 that no step was lost or repeated: the world's iterations, every learner's iterations and
 the coordinator's must be the same number, and equal to the sum of the trial lengths in
-``trials.csv`` (no trial is aborted in a run without crashes).
+``trials.csv`` (no trial is aborted in a run without crashes). It also prints how much
+each learner's resident memory grew per new known state, and the coordinator's per trial
+(it keeps one record per trial for ``trials.csv``).
 """
 
 from __future__ import annotations
@@ -216,6 +219,17 @@ def main(argv=None) -> int:
                 print(f"  RSS {name:16s}: first {series[0]:.1f} MiB, last {series[-1]:.1f} MiB, max {max(series):.1f} MiB")
         if first and last:
             print(f"  known states: {first['known_states']} -> {last['known_states']}")
+            # Growth against what grows: a learner's known states, the coordinator's trials.
+            for j in (0, 1):
+                name = f"robot_{j}/learner"
+                new_states = last["known_states"][j] - first["known_states"][j]
+                if name in first["rss_mib"] and name in last["rss_mib"] and new_states > 0:
+                    grown = (last["rss_mib"][name] - first["rss_mib"][name]) * 1024
+                    print(f"  {name}: {grown / new_states:.1f} KiB of RSS per new known state")
+            new_trials = last["trials"] - first["trials"]
+            if "coordinator" in first["rss_mib"] and "coordinator" in last["rss_mib"] and new_trials > 0:
+                grown = (last["rss_mib"]["coordinator"] - first["rss_mib"]["coordinator"]) * 1024
+                print(f"  coordinator: {grown / new_trials:.2f} KiB of RSS per trial")
         print(f"  world iterations {run['world_iterations']}, learners {run['learner_iterations']}, coordinator "
               f"{run['coordinator_iterations']}, sum of trial lengths {run['sum_of_trial_lengths']}: "
               + ("LOST OR REPEATED STEPS" if run["lost_or_repeated_steps"] else "no step lost or repeated"))

@@ -102,5 +102,21 @@ def node(module: str, *ros_args: str, env: dict | None = None, timeout: float = 
                           capture_output=True, text=True, timeout=timeout, env=env or ros_env(), cwd=REPO)
 
 
+def read_trials_csv(path) -> list[dict]:
+    """The rows of a ``trials.csv``."""
+    import csv
+
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def read_tables(path) -> dict:
+    """Every array of a learner's tables file but its ``meta`` (which holds wall times)."""
+    import numpy as np
+
+    with np.load(path, allow_pickle=False) as arrays:
+        return {k: arrays[k] for k in arrays.files if k != "meta"}
+
+
 def read_summary(out_dir: Path) -> dict:
     return json.loads((Path(out_dir) / "summary.json").read_text())

@@ -27,7 +27,7 @@ from test_reliability_support import Graph, Monitor, isolated_env, node_counters
 DETECTION_BOUND_S = 4.0
 SIGNAL_BOUND_S = 2.0
 LAUNCH_STOP_BOUND_S = 5.0
-EPSILON = 0.1       # the learners' epsilon (default_game.yaml)
+RESUME_EPSILON = 0.02   # for runs killed and restarted on the way: ~3,200 trials to the halt
 
 
 def setup_module():
@@ -75,7 +75,9 @@ def _wait_trials(monitor: Monitor, graph: Graph, at_least: int, timeout: float =
 
 
 def test_a_killed_learner_is_detected_and_resumes_from_its_checkpoint(tmp_path, isolated):
-    sets = [*TINY_GAME, "checkpoint_interval=10", "resume=true"]
+    # epsilon 0.02: ~3,200 trials to the halt (0.1: ~1,200), so that both kills, which the
+    # test times by the 1 Hz status, come long before the run could halt.
+    sets = [*TINY_GAME, f"epsilon={RESUME_EPSILON}", "checkpoint_interval=10", "resume=true"]
     graph = Graph(tmp_path, sets, env=isolated)
     monitor = Monitor()
     latencies = []
@@ -122,7 +124,7 @@ def test_a_killed_learner_is_detected_and_resumes_from_its_checkpoint(tmp_path, 
             assert seconds < DETECTION_BOUND_S, (topic, seconds)
     summary = read_summary(graph.out)
     assert summary["halt_reason"] == "all_start_states_solved"
-    assert abs(summary["v_pi_start"] - summary["v_star_start"]) <= EPSILON, summary
+    assert abs(summary["v_pi_start"] - summary["v_star_start"]) <= RESUME_EPSILON, summary
     assert summary["reach_probability_pi"] >= 0.99
     coordinator = graph.log("coordinator")
     assert coordinator.count("took over") == 2, coordinator
@@ -131,15 +133,22 @@ def test_a_killed_learner_is_detected_and_resumes_from_its_checkpoint(tmp_path, 
 
 def test_no_halt_is_declared_while_a_learner_is_missing(tmp_path, isolated):
     """The wall-time budget runs out while robot 0's learner is dead: the halt waits for it."""
-    graph = Graph(tmp_path, [*TINY_GAME, "algorithm=iapq", "max_wall_time=2", "resume=true"], env=isolated)
+    # The budget (counted from trial 1) must outlast the moment the test sees trial 20 and
+    # kills the learner, also when the 1 Hz status reaches the test late: 6 s leaves room.
+    budget_s = 6.0
+    graph = Graph(tmp_path, [*TINY_GAME, "algorithm=iapq", f"max_wall_time={budget_s}", "resume=true"],
+                  env=isolated)
     monitor = Monitor()
     try:
         time.sleep(1.0)
         graph.start_all()
         _wait_trials(monitor, graph, 20)
+        seen = time.monotonic()         # trial 1, where the budget starts, was before this
+        assert not monitor.halts and graph.procs["coordinator"].poll() is None, (
+            "the budget ran out before the learner was killed: the test is too slow", graph.all_logs())
         result = _kill_and_measure(graph, monitor, "robot_0/learner", "robot_0", ("/coordinator/status",))
-        # 2 s of budget and the coordinator's 5 s grace for a trial that never ends are over.
-        time.sleep(8.0)
+        # The budget and the coordinator's 5 s grace for a trial that never ends are over.
+        time.sleep(max(0.0, seen + budget_s + 5.0 + 1.0 - time.monotonic()))
         assert not monitor.halts, monitor.halts
         assert graph.procs["coordinator"].poll() is None
         assert "robot_0" in _missing(monitor.latest("/coordinator/status"))
@@ -156,7 +165,7 @@ def test_no_halt_is_declared_while_a_learner_is_missing(tmp_path, isolated):
 
 
 def test_a_restarted_world_continues_the_run(tmp_path, isolated):
-    graph = Graph(tmp_path, [*TINY_GAME], env=isolated)
+    graph = Graph(tmp_path, [*TINY_GAME, f"epsilon={RESUME_EPSILON}"], env=isolated)   # the kill long before the halt
     monitor = Monitor()
     try:
         time.sleep(1.0)
@@ -185,7 +194,7 @@ def test_a_restarted_world_continues_the_run(tmp_path, isolated):
         assert after > before[j] > 0
     summary = read_summary(graph.out)
     assert summary["halt_reason"] == "all_start_states_solved"
-    assert abs(summary["v_pi_start"] - summary["v_star_start"]) <= EPSILON, summary
+    assert abs(summary["v_pi_start"] - summary["v_star_start"]) <= RESUME_EPSILON, summary
     assert "the world restarted" in graph.log("coordinator")
     assert "Traceback" not in graph.all_logs()
 

@@ -13,7 +13,6 @@ Run as a script (``python test/test_reliability_messages.py inject``) it is the 
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import subprocess
@@ -23,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rosgraph_util import REPO, TINY_GAME, liapq, read_summary, require_rclpy, set_args
+from rosgraph_util import REPO, TINY_GAME, liapq, read_summary, read_tables, read_trials_csv, require_rclpy, set_args
 from test_reliability_support import isolated_env, node_counters
 
 SUMMARY_KEYS = {"algorithm", "seed", "halted", "halt_reason", "trials", "iterations", "v_star_start", "v_pi_start",
@@ -32,16 +31,6 @@ SUMMARY_KEYS = {"algorithm", "seed", "halted", "halt_reason", "trials", "iterati
 
 def setup_module():
     require_rclpy()
-
-
-def _csv(path):
-    with open(path, newline="") as handle:
-        return list(csv.DictReader(handle))
-
-
-def _tables(path):
-    with np.load(path, allow_pickle=False) as arrays:
-        return {k: arrays[k] for k in arrays.files if k != "meta"}
 
 
 def _launch_log_of(stderr: str, node: str) -> str:
@@ -83,13 +72,13 @@ def test_injected_bad_messages_are_dropped_and_change_nothing(tmp_path):
     local = tmp_path / "local"
     result = liapq("train", "--json", "--out", str(local), *set_args(TINY_GAME), timeout=120)
     assert result.returncode == 0, result.stderr
-    assert _csv(out / "trials.csv") == _csv(local / "trials.csv")
+    assert read_trials_csv(out / "trials.csv") == read_trials_csv(local / "trials.csv")
     ros_summary, local_summary = read_summary(out), read_summary(local)
     for key in SUMMARY_KEYS:
         assert ros_summary[key] == local_summary[key], key
     for robot in (0, 1):
-        ros_tables = _tables(out / f"robot_{robot}_tables.npz")
-        local_tables = _tables(local / f"robot_{robot}_tables.npz")
+        ros_tables = read_tables(out / f"robot_{robot}_tables.npz")
+        local_tables = read_tables(local / f"robot_{robot}_tables.npz")
         assert ros_tables.keys() == local_tables.keys()
         for key in ros_tables:
             assert np.array_equal(ros_tables[key], local_tables[key]), (robot, key)

@@ -6,7 +6,6 @@ limited to localhost (see rosgraph_util). Nothing of rclpy is mocked.
 
 from __future__ import annotations
 
-import csv
 import os
 import subprocess
 import sys
@@ -17,7 +16,7 @@ import numpy as np
 import pytest
 
 from rosgraph_util import (CONFIG, DEFAULT_FILES, REPO, TINY_GAME, file_args, liapq, node, read_summary,
-                           require_rclpy, ros_env, set_args)
+                           read_tables, read_trials_csv, require_rclpy, ros_env, set_args)
 
 from liapq_ros.core.engine import Engine
 from liapq_ros.core.parameters import parse_set_option
@@ -29,16 +28,6 @@ SUMMARY_KEYS = {"algorithm", "seed", "halted", "trials", "iterations", "v_star_s
 
 def setup_module():
     require_rclpy()
-
-
-def _csv(path):
-    with open(path, newline="") as handle:
-        return list(csv.DictReader(handle))
-
-
-def _tables(path):
-    with np.load(path, allow_pickle=False) as arrays:
-        return {k: arrays[k] for k in arrays.files if k != "meta"}
 
 
 @pytest.fixture(scope="module")
@@ -69,15 +58,15 @@ def test_ros_graph_and_in_process_engine_give_the_same_run(default_ros_run, tmp_
     _, ros_out = default_ros_run
     result = liapq("train", "--json", "--out", str(tmp_path), timeout=300)
     assert result.returncode == 0, result.stderr
-    ros_rows, local_rows = _csv(ros_out / "trials.csv"), _csv(tmp_path / "trials.csv")
+    ros_rows, local_rows = read_trials_csv(ros_out / "trials.csv"), read_trials_csv(tmp_path / "trials.csv")
     assert len(ros_rows) == len(local_rows) > 100
     assert ros_rows == local_rows      # same trials, start states, lengths, iterations, labels
     ros_summary, local_summary = read_summary(ros_out), read_summary(tmp_path)
     for key in SUMMARY_KEYS - {"wall_s"}:
         assert ros_summary[key] == local_summary[key], key
     for robot in (0, 1):
-        ros_tables = _tables(ros_out / f"robot_{robot}_tables.npz")
-        local_tables = _tables(tmp_path / f"robot_{robot}_tables.npz")
+        ros_tables = read_tables(ros_out / f"robot_{robot}_tables.npz")
+        local_tables = read_tables(tmp_path / f"robot_{robot}_tables.npz")
         assert ros_tables.keys() == local_tables.keys()
         for key in ros_tables:
             assert np.array_equal(ros_tables[key], local_tables[key]), (robot, key)
@@ -230,7 +219,7 @@ def test_a_robot_parameter_file_changes_that_robot_only(tmp_path):
     assert scenario.learners[1]["exploration"] == 0.6 and scenario.learners[0]["exploration"] == 0.1
     local = Engine(scenario.run).run()
     base = Engine(default.run).run()
-    ros_rows = _csv(ros_out / "trials.csv")
+    ros_rows = read_trials_csv(ros_out / "trials.csv")
     assert [int(r["iterations"]) for r in ros_rows] == [r.iterations for r in local.referee.records]
     assert [r.iterations for r in local.referee.records] != [r.iterations for r in base.referee.records]
 

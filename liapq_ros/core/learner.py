@@ -114,6 +114,8 @@ class LabelingSummary(NamedTuple):
 
 @dataclass
 class LearnerStatistics:
+    """A learner's counters: joint steps learned from, trials, and the open trial's steps."""
+
     iterations: int = 0
     trials: int = 0
     trial_steps: int = 0

@@ -23,12 +23,10 @@ stopping criterion (like IAPQ, it runs for a budget).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from ..core.game import NUM_ACTIONS, GridGame
-from ..core.learner import LearnerConfig
+from ..core.learner import LearnerConfig, LearnerStatistics
 from ..core.protocol import NO_STATE, ActionReply, StepObservation, TrialReport
 from ..core.relaxation import solve_relaxation
 from ..core.schedules import SearchThenConverge
@@ -41,14 +39,6 @@ class IndependentRecord:
         self.q = initial_q.astype(float).copy()
         self.updates = np.zeros(NUM_ACTIONS, dtype=np.int64)
         self.total_updates = 0
-
-
-@dataclass
-class _Stats:
-    iterations: int = 0
-    trials: int = 0
-    trial_steps: int = 0
-    trial_states: list[int] = field(default_factory=list)
 
 
 class IndependentQLearner:
@@ -68,7 +58,7 @@ class IndependentQLearner:
         self.relaxation_q = relaxation_q
         self.initialized = config.algorithm != "apq"
         self.records: dict[int, IndependentRecord] = {}
-        self.stats = _Stats()
+        self.stats = LearnerStatistics()
         self._cells = game.num_cells
         self._cell_weight = game.num_cells ** self.robot
         self._robot_weight = NUM_ACTIONS ** self.robot

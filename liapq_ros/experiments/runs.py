@@ -328,9 +328,10 @@ def drive(engine: Engine, progress, evaluate, optimum: TeamOptimum | None) -> tu
     """:meth:`Engine.run` without its final evaluation by the core's evaluator.
 
     The same loop over the engine's trials and the referee's decisions; the final V^pi(s0)
-    comes from ``evaluate()`` (the fast evaluator, same definition), because the core's
-    fixed-point iteration takes tens of seconds on policies that rarely reach the terminal
-    state (APQ early on). ``wall_s`` is the time of the loop, checkpoints included.
+    comes from ``evaluate()`` (the fast evaluator, same definition, same values), which
+    computes greedy actions only in the states the policy reaches instead of building
+    every learner's whole policy table. ``wall_s`` is the time of the loop, checkpoints
+    included.
     """
     referee = engine.referee
     start = time.monotonic()
