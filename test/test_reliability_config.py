@@ -288,6 +288,67 @@ def test_two_learners_for_one_robot(tmp_path):
     print(line)
 
 
+def _udp_ports(pid: int) -> set[int]:
+    """The local ports of the UDP sockets process ``pid`` holds (from /proc)."""
+    import os
+    import re
+
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            match = re.match(r"socket:\[(\d+)\]", os.readlink(f"/proc/{pid}/fd/{fd}"))
+        except OSError:
+            continue
+        if match:
+            inodes.add(match.group(1))
+    ports = set()
+    for path in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = open(path).read().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            fields = line.split()
+            if fields[9] in inodes:
+                ports.add(int(fields[1].rsplit(":", 1)[1], 16))
+    return ports
+
+
+@pytest.mark.parametrize("user_range, multicast", [(None, False), ("LOCALHOST", False), ("SUBNET", True)])
+def test_nodes_keep_discovery_on_this_machine_unless_told_otherwise(user_range, multicast):
+    """Without ROS_AUTOMATIC_DISCOVERY_RANGE a node discovers on localhost only.
+
+    Observable from outside: Fast DDS opens the multicast discovery port of the domain,
+    7400 + 250 x domain, only when discovery goes beyond this machine (SUBNET); with
+    LOCALHOST it finds peers by unicast on the loopback. A range the user sets is kept.
+    """
+    env = quick_env()
+    env.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
+    if user_range is not None:
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = user_range
+    multicast_port = 7400 + 250 * int(env["ROS_DOMAIN_ID"])
+    proc = subprocess.Popen(node_command("world_node", "--params-file", GAME), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        deadline = time.monotonic() + 20
+        ports: set[int] = set()
+        # The participant's unicast discovery port (7410 + 250 x domain + 2 x id) shows it is up.
+        while time.monotonic() < deadline and proc.poll() is None:
+            ports = _udp_ports(proc.pid)
+            if any(multicast_port + 10 <= p < multicast_port + 250 for p in ports):
+                break
+            time.sleep(0.05)
+        time.sleep(0.3)
+        ports = _udp_ports(proc.pid)
+        assert proc.poll() is None, proc.communicate()
+        assert any(multicast_port + 10 <= p < multicast_port + 250 for p in ports), ports
+        assert (multicast_port in ports) is multicast, (user_range, multicast_port, sorted(ports))
+    finally:
+        proc.send_signal(2)
+        out, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+
+
 @pytest.mark.parametrize("keystore", ["none", "empty", "enclaves"])
 def test_enforced_security_makes_start_up_fail(tmp_path, keystore):
     """This ROS build has no DDS security: asking to enforce it must not run unprotected."""

@@ -41,10 +41,12 @@ LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 MONITOR_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
 
-#: A node's trial commands from the coordinator: latched (a late joiner gets the last one),
-#: with a queue so that no command is overwritten before the node has read it.
-TRIAL_START_SUB_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
+#: Subscriptions to latched topics: transient local (a late joiner gets the publisher's
+#: last message), with a queue, so that a message is not overwritten before the node has
+#: read it: by the next trial command, or by a bad message another publisher sends on the
+#: same topic (a depth-1 queue once let an injected policy replace a learner's final one).
+LATCHED_SUB_QOS = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
 
 #: A dead peer is noticed this long after its process died: the heartbeat topics carry QoS
 #: liveliness AUTOMATIC with this lease (Fast DDS reports the loss one lease after a

@@ -33,8 +33,8 @@ from ..core.results import write_run_outputs
 from ..messages import (MalformedMessage, decode_learner_heartbeat, decode_policy, decode_report,
                         decode_world_heartbeat, encode_trial_start)
 from .common import (COORDINATOR_STATUS_TOPIC, EXIT_BAD_PARAMETER, EXIT_OK, GAME_TOPIC, HALT_TOPIC, LATCHED_QOS,
-                     MONITOR_QOS, PROTOCOL_QOS, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC, GuardedNode, PeerPresence,
-                     declare_from_schema, exit_log, refuse, robot_topic, run_node)
+                     LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC,
+                     GuardedNode, PeerPresence, declare_from_schema, exit_log, refuse, robot_topic, run_node)
 
 #: At halt, wait this long for every learner's final policy before evaluating what came.
 FINAL_POLICY_TIMEOUT_S = 30.0
@@ -85,9 +85,9 @@ class CoordinatorNode(GuardedNode):
             self.create_subscription(Int64MultiArray, robot_topic(j, "trial_report"),
                                      lambda msg, j=j: self.on_report(j, msg), PROTOCOL_QOS)
             self.create_subscription(Bool, robot_topic(j, "start_state_solved"),
-                                     lambda msg, j=j: self.on_flag(j, msg), LATCHED_QOS)
+                                     lambda msg, j=j: self.on_flag(j, msg), LATCHED_SUB_QOS)
             self.create_subscription(Int64MultiArray, robot_topic(j, "policy"),
-                                     lambda msg, j=j: self.on_policy(j, msg), LATCHED_QOS)
+                                     lambda msg, j=j: self.on_policy(j, msg), LATCHED_SUB_QOS)
         self.learners = [PeerPresence(self, Int64MultiArray, robot_topic(j, "heartbeat"),
                                       lambda msg, j=j: self.on_learner_heartbeat(j, msg), self.on_presence)
                          for j in range(n)]

@@ -37,7 +37,7 @@ from ..messages import (LearnerHeartbeat, MalformedMessage, decode_learner_heart
                         decode_trial_start, encode_action, encode_learner_heartbeat, encode_policy, encode_report,
                         new_instance_id, next_observation_problem, start_observation_problem)
 from .common import (EXIT_BAD_PARAMETER, EXIT_OK, GAME_TOPIC, HALT_REASONS, HALT_TOPIC, HEARTBEAT_PERIOD_S,
-                     HEARTBEAT_QOS, LATCHED_QOS, MONITOR_QOS, PROTOCOL_QOS, STEP_TOPIC, TRIAL_START_SUB_QOS,
+                     HEARTBEAT_QOS, LATCHED_QOS, MONITOR_QOS, LATCHED_SUB_QOS, PROTOCOL_QOS, STEP_TOPIC,
                      TRIAL_START_TOPIC, GuardedNode, compare_game_parameters, declare_from_schema, exit_log, refuse,
                      robot_topic, run_node)
 
@@ -109,10 +109,10 @@ class LearnerNode(GuardedNode):
         self.progress_pub = self.create_publisher(DiagnosticStatus, robot_topic(j, "progress"), MONITOR_QOS)
         self.heartbeat_pub = self.create_publisher(Int64MultiArray, robot_topic(j, "heartbeat"), HEARTBEAT_QOS)
         self.step_sub = self.create_subscription(Float64MultiArray, STEP_TOPIC, self.on_step, PROTOCOL_QOS)
-        self.create_subscription(Int64MultiArray, TRIAL_START_TOPIC, self.on_trial_start, TRIAL_START_SUB_QOS)
+        self.create_subscription(Int64MultiArray, TRIAL_START_TOPIC, self.on_trial_start, LATCHED_SUB_QOS)
         self.create_subscription(Int64MultiArray, robot_topic(j, "heartbeat"), self.on_heartbeat, HEARTBEAT_QOS)
-        self.create_subscription(String, HALT_TOPIC, self.on_halt, LATCHED_QOS)
-        self.create_subscription(String, GAME_TOPIC, self.on_game_parameters, LATCHED_QOS)
+        self.create_subscription(String, HALT_TOPIC, self.on_halt, LATCHED_SUB_QOS)
+        self.create_subscription(String, GAME_TOPIC, self.on_game_parameters, LATCHED_SUB_QOS)
         self.hello_timer = self.create_timer(HELLO_PERIOD_S, self.send_hello)
         self.create_timer(PROGRESS_PERIOD_S, self.publish_progress)
         self.create_timer(HEARTBEAT_PERIOD_S, self.publish_heartbeat)

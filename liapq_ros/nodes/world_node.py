@@ -30,7 +30,7 @@ from ..messages import (MalformedMessage, WorldHeartbeat, decode_action, decode_
                         decode_trial_start, encode_step, encode_world_heartbeat, new_instance_id)
 from .common import (EXIT_BAD_PARAMETER, EXIT_OK, GAME_TOPIC, HALT_REASONS, HALT_TOPIC, HEARTBEAT_PERIOD_S,
                      HEARTBEAT_QOS, LATCHED_QOS, MARKERS_TOPIC, MONITOR_QOS, PROTOCOL_QOS, RESEND_AFTER_S,
-                     STEP_TOPIC, TRIAL_START_SUB_QOS, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC, WORLD_STATUS_TOPIC,
+                     LATCHED_SUB_QOS, STEP_TOPIC, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC, WORLD_STATUS_TOPIC,
                      GuardedNode, PeerPresence, compare_game_parameters, declare_from_schema, exit_log, refuse,
                      robot_topic, run_node)
 
@@ -75,9 +75,9 @@ class WorldNode(GuardedNode):
         self.learners = [PeerPresence(self, Int64MultiArray, robot_topic(j, "heartbeat"),
                                       lambda msg, j=j: self.on_learner_heartbeat(j, msg), self.on_presence)
                          for j in range(n)]
-        self.create_subscription(Int64MultiArray, TRIAL_START_TOPIC, self.on_trial_start, TRIAL_START_SUB_QOS)
-        self.create_subscription(String, HALT_TOPIC, self.on_halt, LATCHED_QOS)
-        self.create_subscription(String, GAME_TOPIC, self.on_game_parameters, LATCHED_QOS)
+        self.create_subscription(Int64MultiArray, TRIAL_START_TOPIC, self.on_trial_start, LATCHED_SUB_QOS)
+        self.create_subscription(String, HALT_TOPIC, self.on_halt, LATCHED_SUB_QOS)
+        self.create_subscription(String, GAME_TOPIC, self.on_game_parameters, LATCHED_SUB_QOS)
         self.create_timer(0.1, self.on_timer)
         self.create_timer(MARKER_PERIOD_S, self.publish_markers)
         self.create_timer(STATUS_PERIOD_S, self.publish_status)
