@@ -13,7 +13,7 @@ import time
 import pytest
 
 from rosgraph_util import CONFIG, TINY_GAME, require_rclpy, set_args
-from test_reliability_support import isolated_env, node_command, run_timed
+from test_reliability_support import isolated_env, node_command, probe_node, run_timed
 
 BOUND_S = 2.0
 GAME = str(CONFIG / "default_game.yaml")
@@ -124,7 +124,6 @@ def test_robot_files_that_do_not_fit_together(tmp_path):
 
 def test_an_integer_for_a_number_is_that_number(tmp_path):
     """``epsilon: 1`` is 1.0, not a type error (checked on the running node's parameters)."""
-    import rclpy
     from rcl_interfaces.msg import ParameterType
     from rcl_interfaces.srv import GetParameters
 
@@ -132,35 +131,21 @@ def test_an_integer_for_a_number_is_that_number(tmp_path):
     proc = subprocess.Popen(node_command(*LEARNER_0, "--params-file", GAME, "-p", "epsilon:=1",
                                          "-p", "learning_rate_decay:=20"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    context = rclpy.Context()
-    import os
-
-    old = os.environ.get("ROS_DOMAIN_ID")
-    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     try:
-        rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
-        node = rclpy.create_node("param_probe", context=context)
-        client = node.create_client(GetParameters, "/robot_0/learner/get_parameters")
-        if not client.wait_for_service(timeout_sec=20):
-            proc.kill()
-            out, err = proc.communicate()
-            pytest.fail(f"the learner's parameter service did not appear (learner exit {proc.returncode}): "
-                        f"{err[-2000:]}")
-        future = client.call_async(GetParameters.Request(names=["epsilon", "learning_rate_decay"]))
-        executor = rclpy.executors.SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        executor.spin_until_future_complete(future, timeout_sec=20)
-        values = future.result().values
-        assert [v.type for v in values] == [ParameterType.PARAMETER_DOUBLE] * 2
-        assert [v.double_value for v in values] == [1.0, 20.0]
-        assert proc.poll() is None, "the learner exited"
-        node.destroy_node()
+        with probe_node(env, "param_probe") as (node, executor):
+            client = node.create_client(GetParameters, "/robot_0/learner/get_parameters")
+            if not client.wait_for_service(timeout_sec=20):
+                proc.kill()
+                out, err = proc.communicate()
+                pytest.fail(f"the learner's parameter service did not appear (learner exit {proc.returncode}): "
+                            f"{err[-2000:]}")
+            future = client.call_async(GetParameters.Request(names=["epsilon", "learning_rate_decay"]))
+            executor.spin_until_future_complete(future, timeout_sec=20)
+            values = future.result().values
+            assert [v.type for v in values] == [ParameterType.PARAMETER_DOUBLE] * 2
+            assert [v.double_value for v in values] == [1.0, 20.0]
+            assert proc.poll() is None, "the learner exited"
     finally:
-        context.try_shutdown()
-        if old is None:
-            os.environ.pop("ROS_DOMAIN_ID", None)
-        else:
-            os.environ["ROS_DOMAIN_ID"] = old
         proc.send_signal(2)
         out, err = proc.communicate(timeout=10)
     assert proc.returncode == 0, err
@@ -184,34 +169,17 @@ class _Coordinator:
 
 def _wait_for_coordinator(env):
     """Until the coordinator's latched game parameters can be read (start-up of the coordinator)."""
-    import os
-
-    import rclpy
     from std_msgs.msg import String
 
-    from liapq_ros.nodes.common import GAME_TOPIC, LATCHED_QOS
+    from liapq_ros.nodes.common import GAME_TOPIC, LATCHED_SUB_QOS
 
-    old = os.environ.get("ROS_DOMAIN_ID")
-    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
-    context = rclpy.Context()
-    try:
-        rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
-        node = rclpy.create_node("game_probe", context=context)
+    with probe_node(env, "game_probe") as (node, executor):
         got = []
-        node.create_subscription(String, GAME_TOPIC, got.append, LATCHED_QOS)
-        executor = rclpy.executors.SingleThreadedExecutor(context=context)
-        executor.add_node(node)
+        node.create_subscription(String, GAME_TOPIC, got.append, LATCHED_SUB_QOS)
         deadline = time.monotonic() + 30
         while not got and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)
         assert got, "the coordinator did not publish its game parameters"
-        node.destroy_node()
-    finally:
-        context.try_shutdown()
-        if old is None:
-            os.environ.pop("ROS_DOMAIN_ID", None)
-        else:
-            os.environ["ROS_DOMAIN_ID"] = old
 
 
 def test_game_parameters_that_differ_from_the_coordinator_are_refused_before_any_step(tmp_path):

@@ -8,6 +8,7 @@ one by one, so a test can kill, signal and restart single nodes.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -62,6 +63,26 @@ def run_timed(command: list[str], env: dict, timeout: float = 30) -> tuple[subpr
     started = time.monotonic()
     result = subprocess.run(command, capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO)
     return result, time.monotonic() - started
+
+
+@contextlib.contextmanager
+def probe_node(env: dict, name: str):
+    """An rclpy node of the test process on ``env``'s ROS domain, and an executor for it."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
+    try:
+        node = rclpy.create_node(name, context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        try:
+            yield node, executor
+        finally:
+            node.destroy_node()
+    finally:
+        context.try_shutdown()
 
 
 def proc_alive(pid: int) -> bool:

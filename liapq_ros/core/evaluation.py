@@ -115,8 +115,10 @@ def evaluate_joint_policy(game: GridGame, policy: Callable[[int], int], start: i
 #: A fixed point that has not converged after this many sweeps is replaced by a direct
 #: solve when the chain is small enough (slowly leaking loops: a policy that rarely arrives).
 ITERATIVE_SWEEPS = 20_000
-#: Largest chain solved directly (a dense LU factorization: ~1 s at 4,096 states).
-DIRECT_SOLVE_STATES = 6_000
+#: Largest chain solved directly: a dense matrix over the states that can reach the
+#: terminal state (128 MiB and about a second at 4,096 states, every joint state of two
+#: robots on the paper's 8 x 8 grid).
+DIRECT_SOLVE_STATES = 4_096
 
 
 def evaluate_markov_chain(nxt: np.ndarray, prob: np.ndarray, reward: np.ndarray, gamma: float,
@@ -174,28 +176,34 @@ def _solve_reach_and_arrivals(nxt: np.ndarray, prob: np.ndarray, terminal: int) 
 
     Only the states that can reach the terminal state enter the systems: on them the
     chain restricted away from the terminal state is transient, so I - P is invertible.
+    Memory: one dense matrix over those states.
     """
     n_states = nxt.shape[0]
-    rows = np.repeat(np.arange(n_states), nxt.shape[1])
-    transition = np.zeros((n_states, n_states))
-    np.add.at(transition, (rows, nxt.ravel()), prob.ravel())
+    edge = prob > 0.0
     can_reach = np.zeros(n_states, dtype=bool)
     can_reach[terminal] = True
-    frontier = np.array([terminal])
-    predecessors = transition.T > 0.0
-    while frontier.size:
-        found = np.flatnonzero(predecessors[frontier].any(axis=0) & ~can_reach)
-        can_reach[found] = True
-        frontier = found
+    while True:         # backwards from the terminal state, one step per sweep
+        grown = can_reach | (edge & can_reach[nxt]).any(axis=1)
+        if np.array_equal(grown, can_reach):
+            break
+        can_reach = grown
     live = np.flatnonzero(can_reach)
     live = live[live != terminal]
     reach = np.zeros(n_states)
     reach[terminal] = 1.0
     arrivals = np.zeros(n_states)
     if live.size:
-        system = np.eye(live.size) - transition[np.ix_(live, live)]
-        reach[live] = np.linalg.solve(system, transition[live, terminal])
-        arrivals[live] = np.linalg.solve(system, transition[live] @ reach)
+        position = np.full(n_states, -1, dtype=np.int64)
+        position[live] = np.arange(live.size)
+        rows = np.repeat(np.arange(live.size), nxt.shape[1])
+        cols = position[nxt[live]].ravel()
+        weights = prob[live].ravel()
+        inside = cols >= 0
+        system = np.eye(live.size)
+        np.subtract.at(system, (rows[inside], cols[inside]), weights[inside])
+        to_terminal = (prob[live] * (nxt[live] == terminal)).sum(axis=1)
+        reach[live] = np.linalg.solve(system, to_terminal)
+        arrivals[live] = np.linalg.solve(system, (prob[live] * reach[nxt[live]]).sum(axis=1))
     return reach, arrivals
 
 
