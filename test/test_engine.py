@@ -376,3 +376,24 @@ def test_restore_refuses_another_configuration(tmp_path):
     other = make_learner(game, LearnerConfig(robot_index=0, seed=2))
     with pytest.raises(ValueError):
         restore_learner(other, path)
+
+
+def test_forgotten_labels_are_decided_again():
+    # A LIAPQ run to its halt; then robot 0 forgets its labels (as after a partner's
+    # restart): s0 is no longer solved for it, the run goes on, and labeling solves s0 again.
+    config = run_config("liapq", max_trials=0)
+    engine = Engine(config)
+    first = engine.run(compute_optimum=False)
+    assert first.summary.halted
+    learner = engine.learners[0]
+    solved = learner.num_solved
+    assert solved > 0 and learner.start_state_solved
+    assert learner.forget_labels() == solved
+    assert learner.num_solved == 0 and not learner.start_state_solved
+    decision = engine.referee.first_trial()
+    for _ in range(5000):
+        reports = engine.run_trial(decision)
+        if all(r.start_state_solved for r in reports):
+            break
+        decision = engine.referee.decide(reports, 0.0)
+    assert learner.start_state_solved and learner.num_solved > 0

@@ -28,6 +28,11 @@ DETECTION_BOUND_S = 4.0
 SIGNAL_BOUND_S = 2.0
 LAUNCH_STOP_BOUND_S = 5.0
 RESUME_EPSILON = 0.02   # for runs killed and restarted on the way: ~3,200 trials to the halt
+#: V^pi(s0) of those runs must be within the package's default epsilon of V*(s0). The
+#: learners' own 0.02 is no hard bound of the stopping rule: in-process, without any
+#: crash, 2 of 40 seeds of this game halt 0.025 below V*(s0) at epsilon 0.02 (max gap at
+#: the default 0.1: 0.0255). A restart that leaves stale solved labels behind gave 0.25.
+VALUE_BOUND = 0.1
 
 
 def setup_module():
@@ -124,7 +129,7 @@ def test_a_killed_learner_is_detected_and_resumes_from_its_checkpoint(tmp_path, 
             assert seconds < DETECTION_BOUND_S, (topic, seconds)
     summary = read_summary(graph.out)
     assert summary["halt_reason"] == "all_start_states_solved"
-    assert abs(summary["v_pi_start"] - summary["v_star_start"]) <= RESUME_EPSILON, summary
+    assert abs(summary["v_pi_start"] - summary["v_star_start"]) <= VALUE_BOUND, summary
     assert summary["reach_probability_pi"] >= 0.99
     coordinator = graph.log("coordinator")
     assert coordinator.count("took over") == 2, coordinator
@@ -194,7 +199,7 @@ def test_a_restarted_world_continues_the_run(tmp_path, isolated):
         assert after > before[j] > 0
     summary = read_summary(graph.out)
     assert summary["halt_reason"] == "all_start_states_solved"
-    assert abs(summary["v_pi_start"] - summary["v_star_start"]) <= RESUME_EPSILON, summary
+    assert abs(summary["v_pi_start"] - summary["v_star_start"]) <= VALUE_BOUND, summary
     assert "the world restarted" in graph.log("coordinator")
     assert "Traceback" not in graph.all_logs()
 

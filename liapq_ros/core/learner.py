@@ -487,6 +487,19 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         """Forget the maintained reachable set (call after changing records or labels by hand)."""
         self._reachable = ReachableStates(self)
 
+    def forget_labels(self) -> int:
+        """Drop every solved label; labeling decides them again from the current tables.
+
+        A label is a claim about the joint behaviour, made against what the other robots
+        did. When another robot's learner restarts from an older checkpoint (or this one
+        does), that behaviour changed, so the labels no longer hold. Returns how many were
+        dropped.
+        """
+        dropped = len(self.solved)
+        self.solved = set()
+        self.invalidate_reachable()
+        return dropped
+
     def _search_reachable(self) -> tuple[list[int], dict[int, tuple[int, ...]]]:
         """Breadth-first search from s0 over Tr under the current greedy policy.
 

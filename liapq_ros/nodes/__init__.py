@@ -34,8 +34,8 @@ def _install_early_handlers() -> None:
         return
     defaults = {_signal.SIGINT: _signal.default_int_handler, _signal.SIGTERM: _signal.SIG_DFL}
     for sig, default in defaults.items():
-        # Also over an inherited SIG_IGN (a shell's background job ignores SIGINT): rclpy's
-        # handlers take SIGINT and SIGTERM over anyway once it is initialized.
+        # Also over an inherited SIG_IGN (a shell's background job ignores SIGINT): the
+        # handlers of run_node take SIGINT and SIGTERM over anyway before ROS starts.
         if _signal.getsignal(sig) in (default, _signal.SIG_DFL, _signal.SIG_IGN):
             _signal.signal(sig, _quiet_exit)
             _EARLY[sig] = default

@@ -27,7 +27,7 @@ from rclpy.duration import Duration
 from std_msgs.msg import Bool, Float64MultiArray, Int64MultiArray, String
 
 from ..core.errors import ParameterError
-from ..core.learner import make_learner
+from ..core.learner import LabeledAdaptivePlayQLearner, make_learner
 from ..core.parameters import (LEARNER, game_from_parameters, game_signature, learner_config_from_parameters,
                                robot_index_of)
 from ..core.protocol import NO_STATE, ActionReply, StepObservation, TrialReport
@@ -111,6 +111,11 @@ class LearnerNode(GuardedNode):
         self.step_sub = self.create_subscription(Float64MultiArray, STEP_TOPIC, self.on_step, PROTOCOL_QOS)
         self.create_subscription(Int64MultiArray, TRIAL_START_TOPIC, self.on_trial_start, LATCHED_SUB_QOS)
         self.create_subscription(Int64MultiArray, robot_topic(j, "heartbeat"), self.on_heartbeat, HEARTBEAT_QOS)
+        self.partner_instances: dict[int, int] = {}
+        for k in range(self.game.num_robots):
+            if k != j:
+                self.create_subscription(Int64MultiArray, robot_topic(k, "heartbeat"),
+                                         lambda msg, k=k: self.on_partner_heartbeat(k, msg), HEARTBEAT_QOS)
         self.create_subscription(String, HALT_TOPIC, self.on_halt, LATCHED_SUB_QOS)
         self.create_subscription(String, GAME_TOPIC, self.on_game_parameters, LATCHED_SUB_QOS)
         self.hello_timer = self.create_timer(HELLO_PERIOD_S, self.send_hello)
@@ -138,6 +143,32 @@ class LearnerNode(GuardedNode):
         learner = self.learner
         self.get_logger().info(f"resumed from {path}: {learner.stats.trials} trials, {learner.stats.iterations} "
                                f"iterations, {learner.num_solved} solved states")
+        # The other learners went on while this one was down: its labels are out of date.
+        if isinstance(learner, LabeledAdaptivePlayQLearner) and learner.num_solved:
+            learner.forget_labels()
+            self.get_logger().info("solved labels dropped: the other robots learned on meanwhile")
+
+    def on_partner_heartbeat(self, robot: int, msg: Int64MultiArray) -> None:
+        """Another robot's learner: when a new process takes over, this one's labels go."""
+        try:
+            beat = decode_learner_heartbeat(self.game, msg)
+        except MalformedMessage:
+            self.dropped_malformed += 1
+            return
+        if beat.robot != robot:
+            self.dropped_out_of_protocol += 1
+            return
+        known = self.partner_instances.get(robot)
+        self.partner_instances[robot] = beat.instance
+        if known is None or known == beat.instance or self.done:
+            return
+        # The other learner restarted (from its checkpoint, or from scratch): the joint
+        # behaviour the labels were decided against is gone.
+        learner = self.learner
+        if isinstance(learner, LabeledAdaptivePlayQLearner):
+            dropped = learner.forget_labels()
+            self.get_logger().warning(f"robot {robot}'s learner restarted: {dropped} solved labels dropped")
+            self.publish_solved_flag()
 
     def on_game_parameters(self, msg: String) -> None:
         try:
