@@ -54,40 +54,26 @@ class StatusMonitor:
     """Latest /world/status, /robot_j/progress and /coordinator/status values."""
 
     def __init__(self):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticStatus
-        from rclpy.executors import SingleThreadedExecutor
 
         sys.path.insert(0, str(REPO))
         from liapq_ros.nodes.common import MONITOR_QOS
+        from liapq_ros.observer import BackgroundNode
 
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("soak_monitor", context=self.context)
+        self.observer = BackgroundNode("soak_monitor")
         self.latest: dict[str, dict] = {}
         for topic in ("/world/status", "/coordinator/status", "/robot_0/progress", "/robot_1/progress"):
-            self.node.create_subscription(
+            self.observer.node.create_subscription(
                 DiagnosticStatus, topic,
                 lambda msg, topic=topic: self.latest.__setitem__(topic, {kv.key: kv.value for kv in msg.values}),
                 MONITOR_QOS)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.running = True
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self):
-        while self.running:
-            self.executor.spin_once(timeout_sec=0.1)
+        self.observer.start()
 
     def value(self, topic: str, key: str, default=0):
         return self.latest.get(topic, {}).get(key, default)
 
     def close(self):
-        self.running = False
-        self.thread.join(timeout=5)
-        self.node.destroy_node()
-        self.context.try_shutdown()
+        self.observer.close()
 
 
 def counters(log_lines: list[str], node: str) -> dict:

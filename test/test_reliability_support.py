@@ -68,21 +68,13 @@ def run_timed(command: list[str], env: dict, timeout: float = 30) -> tuple[subpr
 @contextlib.contextmanager
 def probe_node(env: dict, name: str):
     """An rclpy node of the test process on ``env``'s ROS domain, and an executor for it."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from liapq_ros.observer import BackgroundNode
 
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
+    probe = BackgroundNode(name, domain_id=int(env["ROS_DOMAIN_ID"]))
     try:
-        node = rclpy.create_node(name, context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        try:
-            yield node, executor
-        finally:
-            node.destroy_node()
+        yield probe.node, probe.executor
     finally:
-        context.try_shutdown()
+        probe.close()
 
 
 def proc_alive(pid: int) -> bool:
@@ -182,16 +174,14 @@ class Monitor:
     """An rclpy node in the test process that timestamps status, steps and halts."""
 
     def __init__(self, num_robots: int = 2):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticStatus
-        from rclpy.executors import SingleThreadedExecutor
         from std_msgs.msg import Float64MultiArray, String
 
         from liapq_ros.nodes.common import LATCHED_QOS, MONITOR_QOS, PROTOCOL_QOS
+        from liapq_ros.observer import BackgroundNode
 
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("reliability_monitor", context=self.context)
+        self.observer = BackgroundNode("reliability_monitor")
+        self.node = self.observer.node
         self.lock = threading.Lock()
         self.status: dict[str, list[tuple[float, dict]]] = {}
         self.steps: list[tuple[float, tuple[int, int]]] = []
@@ -203,19 +193,7 @@ class Monitor:
                                           lambda msg, topic=topic: self._on_status(topic, msg), MONITOR_QOS)
         self.node.create_subscription(Float64MultiArray, "/world/step", self._on_step, PROTOCOL_QOS)
         self.node.create_subscription(String, "/coordinator/halt", self._on_halt, LATCHED_QOS)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.running = True
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self):
-        while self.running:
-            try:
-                self.executor.spin_once(timeout_sec=0.05)
-            except Exception:  # noqa: BLE001 - shutting down
-                if self.running:
-                    raise
+        self.observer.start()
 
     def _on_status(self, topic, msg):
         values = {kv.key: kv.value for kv in msg.values}
@@ -255,10 +233,7 @@ class Monitor:
         raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
     def close(self):
-        self.running = False
-        self.thread.join(timeout=5)
-        self.node.destroy_node()
-        self.context.try_shutdown()
+        self.observer.close()
 
 
 def trials_done(monitor: Monitor) -> int:

@@ -6,16 +6,12 @@ limited to localhost (see rosgraph_util). Nothing of rclpy is mocked.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-import threading
 import time
 
 import numpy as np
 import pytest
 
-from rosgraph_util import (CONFIG, DEFAULT_FILES, REPO, TINY_GAME, file_args, liapq, node, read_summary,
+from rosgraph_util import (CONFIG, DEFAULT_FILES, TINY_GAME, file_args, liapq, node, read_summary,
                            read_tables, read_trials_csv, require_rclpy, ros_env, set_args)
 
 from liapq_ros.core.engine import Engine
@@ -76,17 +72,15 @@ class _Recorder:
     """An rclpy node in the test process that records every topic of the graph."""
 
     def __init__(self, num_robots: int):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticStatus
-        from rclpy.executors import SingleThreadedExecutor
         from std_msgs.msg import Bool, Float64MultiArray, Int64MultiArray, String
         from visualization_msgs.msg import MarkerArray
 
         from liapq_ros.nodes.common import LATCHED_QOS, MONITOR_QOS, PROTOCOL_QOS
+        from liapq_ros.observer import BackgroundNode
 
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node("test_recorder", context=self.context)
+        self.observer = BackgroundNode("test_recorder")
+        self.node = self.observer.node
         self.messages: dict[str, list] = {}
         topics = [("/world/step", Float64MultiArray, PROTOCOL_QOS), ("/world/markers", MarkerArray, LATCHED_QOS),
                   ("/world/status", DiagnosticStatus, MONITOR_QOS),
@@ -102,15 +96,7 @@ class _Recorder:
         for name, kind, qos in topics:
             self.messages[name] = []
             self.node.create_subscription(kind, name, lambda msg, name=name: self.messages[name].append(msg), qos)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.running = True
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self):
-        while self.running:
-            self.executor.spin_once(timeout_sec=0.05)
+        self.observer.start()
 
     def drain(self, quiet_s: float = 2.0, limit_s: float = 30.0):
         """Wait until nothing new has arrived for ``quiet_s`` (the backlog is processed)."""
@@ -125,10 +111,7 @@ class _Recorder:
             time.sleep(0.2)
 
     def close(self):
-        self.running = False
-        self.thread.join(timeout=5)
-        self.node.destroy_node()
-        self.context.try_shutdown()
+        self.observer.close()
 
 
 def test_every_topic_carries_its_documented_messages(tmp_path, monkeypatch):

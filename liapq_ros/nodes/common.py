@@ -14,6 +14,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProf
 
 from ..core.errors import ParameterError
 from ..core.parameters import SPECS, load_parameter_file, resolve_node_parameters, specs_for
+from ..messages import LearnerHeartbeat, MalformedMessage, decode_learner_heartbeat
 
 # Topic names (absolute, so a node's namespace does not move the shared ones).
 STEP_TOPIC = "/world/step"
@@ -239,8 +240,6 @@ def compare_game_parameters(mine: dict[str, Any], theirs_json: str, me: str, the
     """Refuse to run a game different from the coordinator's (checked before the first step)."""
     from ..core.parameters import game_signature
 
-    from ..messages import MalformedMessage
-
     try:
         theirs = json.loads(theirs_json)
     except ValueError:
@@ -271,6 +270,23 @@ def guarded(node: Node, callback: Callable) -> Callable:
                 raise
             return None
     return run
+
+
+def accept_learner_heartbeat(node: Node, msg, robot: int) -> LearnerHeartbeat | None:
+    """Decode a heartbeat heard on robot ``robot``'s topic, or count why it is dropped.
+
+    ``node`` has ``game``, ``dropped_malformed`` and ``dropped_out_of_protocol``; a beat
+    that does not decode, or names another robot than its topic's, returns None.
+    """
+    try:
+        beat = decode_learner_heartbeat(node.game, msg)
+    except MalformedMessage:
+        node.dropped_malformed += 1
+        return None
+    if beat.robot != robot:
+        node.dropped_out_of_protocol += 1
+        return None
+    return beat
 
 
 class GuardedNode(Node):

@@ -30,11 +30,11 @@ from ..core.parameters import COORDINATOR, budget_from_parameters, game_from_par
 from ..core.protocol import TrialReport
 from ..core.referee import TrialDecision, TrialReferee
 from ..core.results import write_run_outputs
-from ..messages import (MalformedMessage, decode_learner_heartbeat, decode_policy, decode_report,
+from ..messages import (MalformedMessage, decode_policy, decode_report,
                         decode_world_heartbeat, encode_trial_start)
 from .common import (COORDINATOR_STATUS_TOPIC, EXIT_BAD_PARAMETER, EXIT_OK, GAME_TOPIC, HALT_TOPIC, LATCHED_QOS,
                      LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC,
-                     GuardedNode, PeerPresence, declare_from_schema, exit_log, refuse, robot_topic, run_node)
+                     GuardedNode, PeerPresence, accept_learner_heartbeat, declare_from_schema, exit_log, refuse, robot_topic, run_node)
 
 #: At halt, wait this long for every learner's final policy before evaluating what came.
 FINAL_POLICY_TIMEOUT_S = 30.0
@@ -127,13 +127,8 @@ class CoordinatorNode(GuardedNode):
             self.end_of_trial()
 
     def on_learner_heartbeat(self, robot: int, msg: Int64MultiArray) -> None:
-        try:
-            beat = decode_learner_heartbeat(self.game, msg)
-        except MalformedMessage:
-            self.dropped_malformed += 1
-            return
-        if beat.robot != robot:
-            self.dropped_out_of_protocol += 1
+        beat = accept_learner_heartbeat(self, msg, robot)
+        if beat is None:
             return
         now = time.monotonic()
         seen = self.beats[robot].setdefault(beat.instance, [now, now])

@@ -33,12 +33,12 @@ from ..core.parameters import (LEARNER, game_from_parameters, game_signature, le
 from ..core.protocol import NO_STATE, ActionReply, StepObservation, TrialReport
 from ..core.results import learner_table_path
 from ..core.tables import remove_stale_temporaries, restore_learner, save_learner
-from ..messages import (LearnerHeartbeat, MalformedMessage, decode_learner_heartbeat, decode_step,
+from ..messages import (LearnerHeartbeat, MalformedMessage, decode_step,
                         decode_trial_start, encode_action, encode_learner_heartbeat, encode_policy, encode_report,
                         new_instance_id, next_observation_problem, start_observation_problem)
 from .common import (EXIT_BAD_PARAMETER, EXIT_OK, GAME_TOPIC, HALT_REASONS, HALT_TOPIC, HEARTBEAT_PERIOD_S,
                      HEARTBEAT_QOS, LATCHED_QOS, MONITOR_QOS, LATCHED_SUB_QOS, PROTOCOL_QOS, STEP_TOPIC,
-                     TRIAL_START_TOPIC, GuardedNode, compare_game_parameters, declare_from_schema, exit_log, refuse,
+                     TRIAL_START_TOPIC, GuardedNode, accept_learner_heartbeat, compare_game_parameters, declare_from_schema, exit_log, refuse,
                      robot_topic, run_node)
 
 PROGRESS_PERIOD_S = 1.0
@@ -150,13 +150,8 @@ class LearnerNode(GuardedNode):
 
     def on_partner_heartbeat(self, robot: int, msg: Int64MultiArray) -> None:
         """Another robot's learner: when a new process takes over, this one's labels go."""
-        try:
-            beat = decode_learner_heartbeat(self.game, msg)
-        except MalformedMessage:
-            self.dropped_malformed += 1
-            return
-        if beat.robot != robot:
-            self.dropped_out_of_protocol += 1
+        beat = accept_learner_heartbeat(self, msg, robot)
+        if beat is None:
             return
         known = self.partner_instances.get(robot)
         self.partner_instances[robot] = beat.instance
@@ -193,13 +188,8 @@ class LearnerNode(GuardedNode):
 
     def on_heartbeat(self, msg: Int64MultiArray) -> None:
         """Heartbeats on this robot's topic: another learner claiming the same robot?"""
-        try:
-            beat = decode_learner_heartbeat(self.game, msg)
-        except MalformedMessage:
-            self.dropped_malformed += 1
-            return
-        if beat.robot != self.robot:
-            self.dropped_out_of_protocol += 1
+        beat = accept_learner_heartbeat(self, msg, self.robot)
+        if beat is None:
             return
         if beat.instance == self.instance or self.done:
             return

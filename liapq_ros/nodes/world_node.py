@@ -26,12 +26,12 @@ from ..core.parameters import WORLD, game_from_parameters
 from ..core.protocol import ActionReply, StepObservation
 from ..core.world import WorldSimulation
 from ..markers import world_markers
-from ..messages import (MalformedMessage, WorldHeartbeat, decode_action, decode_learner_heartbeat,
+from ..messages import (MalformedMessage, WorldHeartbeat, decode_action,
                         decode_trial_start, encode_step, encode_world_heartbeat, new_instance_id)
 from .common import (EXIT_BAD_PARAMETER, EXIT_OK, GAME_TOPIC, HALT_REASONS, HALT_TOPIC, HEARTBEAT_PERIOD_S,
                      HEARTBEAT_QOS, LATCHED_QOS, MARKERS_TOPIC, MONITOR_QOS, PROTOCOL_QOS, RESEND_AFTER_S,
                      LATCHED_SUB_QOS, STEP_TOPIC, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC, WORLD_STATUS_TOPIC,
-                     GuardedNode, PeerPresence, compare_game_parameters, declare_from_schema, exit_log, refuse,
+                     GuardedNode, PeerPresence, accept_learner_heartbeat, compare_game_parameters, declare_from_schema, exit_log, refuse,
                      robot_topic, run_node)
 
 MARKER_PERIOD_S = 0.2
@@ -104,13 +104,7 @@ class WorldNode(GuardedNode):
                                    f"p = {self.game.success_probability}, seed {self.values['seed']}")
 
     def on_learner_heartbeat(self, robot: int, msg: Int64MultiArray) -> None:
-        try:
-            beat = decode_learner_heartbeat(self.game, msg)
-        except MalformedMessage:
-            self.dropped_malformed += 1
-            return
-        if beat.robot != robot:
-            self.dropped_out_of_protocol += 1
+        accept_learner_heartbeat(self, msg, robot)  # presence comes from liveliness; beats are only checked
 
     def on_presence(self, _peer: PeerPresence) -> None:
         lost = self.lost_learners()
