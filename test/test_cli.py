@@ -32,7 +32,7 @@ PAPER_YAML = """\
 """
 
 SUMMARY_KEYS = {"algorithm", "seed", "halted", "trials", "iterations", "v_star_start", "v_pi_start",
-                "expected_steps_star", "expected_steps_pi", "wall_s"}
+                "expected_steps_star", "expected_steps_pi", "final_policies_missing", "wall_s"}
 
 
 def paper_file(tmp_path, p):

@@ -298,6 +298,15 @@ def test_referee_evaluates_unknown_states_with_the_relaxation_policy():
     assert override == evaluate_joint_policy(game, policy2)
 
 
+def test_a_summary_says_which_final_policies_its_evaluation_lacked():
+    engine = Engine(run_config("liapq", game=small_game(0.9)))
+    evaluation = engine.referee.evaluate([{}, {}])
+    complete = engine.referee.summary(1, "max_trials", evaluation, None, 0.0, [])
+    assert complete.to_json_dict()["final_policies_missing"] == []
+    partial = engine.referee.summary(1, "max_trials", evaluation, None, 0.0, [], final_policies_missing=(1, 0))
+    assert partial.to_json_dict()["final_policies_missing"] == [0, 1]
+
+
 # --------------------------------------------------------------------------------------
 # tables.py: saving and restoring learners
 # --------------------------------------------------------------------------------------

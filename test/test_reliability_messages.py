@@ -26,7 +26,8 @@ from rosgraph_util import REPO, TINY_GAME, liapq, read_summary, read_tables, rea
 from test_reliability_support import isolated_env, node_counters
 
 SUMMARY_KEYS = {"algorithm", "seed", "halted", "halt_reason", "trials", "iterations", "v_star_start", "v_pi_start",
-                "expected_steps_star", "expected_steps_pi", "reach_probability_pi", "known_states", "solved_states"}
+                "expected_steps_star", "expected_steps_pi", "reach_probability_pi", "known_states", "solved_states",
+                "final_policies_missing"}
 
 
 def setup_module():

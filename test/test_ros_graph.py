@@ -19,7 +19,7 @@ from liapq_ros.core.parameters import parse_set_option
 from liapq_ros.core.scenario import scenario_from_files
 
 SUMMARY_KEYS = {"algorithm", "seed", "halted", "trials", "iterations", "v_star_start", "v_pi_start",
-                "expected_steps_star", "expected_steps_pi", "wall_s"}
+                "expected_steps_star", "expected_steps_pi", "final_policies_missing", "wall_s"}
 
 
 def setup_module():
@@ -40,6 +40,7 @@ def test_default_scenario_halts_and_every_node_exits_0(default_ros_run):
     summary = read_summary(out)
     assert SUMMARY_KEYS <= set(summary)
     assert summary["halted"] is True and summary["halt_reason"] == "all_start_states_solved"
+    assert summary["final_policies_missing"] == []      # V^pi is of the complete final joint policy
     for name in ("world", "robot_0/learner", "robot_1/learner"):
         assert f"node '{name}' exited with code 0" in result.stderr, result.stderr[-2000:]
     assert "coordinator exited with code 0" in result.stderr

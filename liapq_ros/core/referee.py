@@ -96,6 +96,10 @@ class RunSummary:
     num_robots: int
     known_states: list[int] = field(default_factory=list)
     solved_states: list[int] = field(default_factory=list)
+    #: Robots whose final policy never reached the evaluation (ROS graph only: the
+    #: coordinator waited 30 s). Non-empty means v_pi_start and the other ``_pi`` values
+    #: are of an incomplete joint policy (those robots' last policy received, or none).
+    final_policies_missing: list[int] = field(default_factory=list)
 
     def to_json_dict(self) -> dict:
         out = asdict(self)
@@ -193,7 +197,8 @@ class TrialReferee:
             self.records[-1].v_pi_start = evaluation.start_value
 
     def summary(self, seed: int, halt_reason: str, evaluation: PolicyEvaluation,
-                optimum: TeamOptimum | None, wall_s: float, reports: Sequence[TrialReport]) -> RunSummary:
+                optimum: TeamOptimum | None, wall_s: float, reports: Sequence[TrialReport],
+                final_policies_missing: Sequence[int] = ()) -> RunSummary:
         return RunSummary(
             algorithm=self.algorithm, seed=seed, halted=halt_reason == HALT_SOLVED, halt_reason=halt_reason,
             trials=len(self.records), iterations=self.iterations,
@@ -203,4 +208,5 @@ class TrialReferee:
             expected_steps_pi=evaluation.expected_steps, reach_probability_pi=evaluation.reach_probability,
             wall_s=wall_s, num_robots=self.game.num_robots,
             known_states=[r.known_states for r in sorted(reports, key=lambda r: r.robot)],
-            solved_states=[r.solved_states for r in sorted(reports, key=lambda r: r.robot)])
+            solved_states=[r.solved_states for r in sorted(reports, key=lambda r: r.robot)],
+            final_policies_missing=sorted(final_policies_missing))

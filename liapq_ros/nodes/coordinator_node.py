@@ -278,13 +278,18 @@ class CoordinatorNode(GuardedNode):
         At the halt (``final``) a policy tagged 0 is taken too: a learner restarted since
         the last recorded trial has reported nothing, and says so.
         """
-        tables = []
+        if self.robots_without_policy_for(trial, final):
+            return None
+        return [self.policies[j][1] for j in range(self.game.num_robots)]
+
+    def robots_without_policy_for(self, trial: int, final: bool = False) -> list[int]:
+        """The robots whose latest policy is not the one :meth:`policies_for` needs."""
+        missing = []
         for j in range(self.game.num_robots):
             entry = self.policies.get(j)
             if entry is None or not (entry[0] == trial or (final and entry[0] == 0)):
-                return None
-            tables.append(entry[1])
-        return tables
+                missing.append(j)
+        return missing
 
     def try_checkpoint(self) -> None:
         tables = self.policies_for(self.awaiting_policies_for)
@@ -310,15 +315,20 @@ class CoordinatorNode(GuardedNode):
         records = self.referee.records
         final_trial = records[-1].trial if records else 0     # every learner's last report
         tables = self.policies_for(final_trial, final=True)
+        missing: list[int] = []
         if tables is None:
             if time.monotonic() - self.halt_time < FINAL_POLICY_TIMEOUT_S:
                 return
-            self.get_logger().error("not every learner sent its final policy; evaluating what arrived")
+            missing = self.robots_without_policy_for(final_trial, final=True)
+            self.get_logger().error(f"no final policy from robot {', '.join(map(str, missing))} in "
+                                    f"{FINAL_POLICY_TIMEOUT_S:.0f} s; evaluating what arrived "
+                                    "(summary: final_policies_missing)")
             tables = [self.policies.get(j, (0, {}))[1] for j in range(self.game.num_robots)]
         evaluation = self.referee.evaluate(tables)
         self.referee.record_evaluation(evaluation)
         summary = self.referee.summary(self.values["seed"], self.halt_reason, evaluation,
-                                       optimum_if_feasible(self.game), self.wall_s, self.last_reports)
+                                       optimum_if_feasible(self.game), self.wall_s, self.last_reports,
+                                       final_policies_missing=missing)
         if self.output_dir:
             write_run_outputs(self.output_dir, summary, self.referee.records)
         self.get_logger().info("summary " + json.dumps(summary.to_json_dict()))
