@@ -30,11 +30,11 @@ from ..core.parameters import COORDINATOR, budget_from_parameters, game_from_par
 from ..core.protocol import TrialReport
 from ..core.referee import TrialDecision, TrialReferee
 from ..core.results import write_run_outputs
-from ..messages import (MalformedMessage, decode_policy, decode_report,
-                        decode_world_heartbeat, encode_trial_start)
+from ..messages import MalformedMessage, decode_policy, decode_report, decode_world_heartbeat, encode_trial_start
 from .common import (COORDINATOR_STATUS_TOPIC, EXIT_BAD_PARAMETER, EXIT_OK, GAME_TOPIC, HALT_TOPIC, LATCHED_QOS,
                      LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC,
-                     GuardedNode, PeerPresence, accept_learner_heartbeat, declare_from_schema, exit_log, refuse, robot_topic, run_node)
+                     GuardedNode, PeerPresence, accept_learner_heartbeat, declare_from_schema, exit_log, refuse,
+                     robot_topic, run_node)
 
 #: At halt, wait this long for every learner's final policy before evaluating what came.
 FINAL_POLICY_TIMEOUT_S = 30.0
