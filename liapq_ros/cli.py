@@ -107,7 +107,7 @@ class _Progress:
         self.last = now
         solved = "/".join(str(r.solved_states) for r in reports)
         flags = "".join("S" if r.start_state_solved else "." for r in reports)
-        sys.stderr.write(f"\rtrial {len(referee.records):>8}  iterations {referee.iterations:>10}  "
+        sys.stderr.write(f"\rtrial {referee.trials_recorded:>8}  iterations {referee.iterations:>10}  "
                          f"solved {solved:>12}  s0 {flags}  {now - self.start:7.1f} s ")
         sys.stderr.flush()
 

@@ -14,7 +14,9 @@ from liapq_ros.core.game import GridGame
 from liapq_ros.core.learner import LabeledAdaptivePlayQLearner, LearnerConfig, make_learner
 from liapq_ros.core.relaxation import solve_relaxation
 from liapq_ros.core.protocol import NO_ACTION, NO_STATE, ActionReply, TrialReport
-from liapq_ros.core.referee import HALT_MAX_ITERATIONS, HALT_MAX_TRIALS, HALT_SOLVED, Budget, choose_start_state
+from liapq_ros.core.referee import (HALT_MAX_ITERATIONS, HALT_MAX_TRIALS, HALT_SOLVED, Budget, TrialRecord,
+                                    TrialReferee, choose_start_state)
+from liapq_ros.core.results import TRIALS_CSV, TrialsCsvWriter, trials_csv_text
 from liapq_ros.core.scenario import scenario_from_files
 from liapq_ros.core.tables import learner_arrays, restore_learner, save_learner
 from liapq_ros.core.world import WorldSimulation
@@ -296,6 +298,43 @@ def test_referee_evaluates_unknown_states_with_the_relaxation_policy():
         return game.encode_action([1, a[1]]) if state == s0 else policy(state)
 
     assert override == evaluate_joint_policy(game, policy2)
+
+
+def test_a_streaming_referee_keeps_one_record_and_writes_the_same_trials_csv(tmp_path):
+    # The coordinator's referee hands each record to a sink (trials.csv) instead of keeping
+    # it: same decisions, same rows, v_pi_start of a checkpoint included, one record held.
+    game = small_game(0.9)
+    engine = Engine(run_config("liapq", game=game))
+    writer = TrialsCsvWriter(tmp_path)
+    streaming = TrialReferee(game, "liapq", engine.referee.budget, record_sink=writer.write)
+    decision = engine.referee.first_trial()
+    for trial in range(1, 31):
+        reports = engine.run_trial(decision)
+        decision = engine.referee.decide(reports, 0.0)
+        assert streaming.decide(reports, 0.0) == decision
+        assert len(streaming.records) == 1 and streaming.trials_recorded == trial
+        if trial in (10, 30):
+            evaluation = engine.referee.evaluate([learner.policy_table() for learner in engine.learners])
+            engine.referee.record_evaluation(evaluation)
+            streaming.record_evaluation(evaluation)
+    assert not (tmp_path / TRIALS_CSV).exists()        # nothing under the final name before the commit
+    streaming.flush_records()
+    assert streaming.records == [] and writer.rows == 30
+    writer.commit()
+    text = (tmp_path / TRIALS_CSV).read_text()
+    assert text == trials_csv_text(engine.referee.records)
+    assert text.count("\n") == 31 and sum(1 for line in text.splitlines() if not line.endswith(",")) == 3
+    assert [p.name for p in tmp_path.iterdir()] == [TRIALS_CSV]
+
+
+def test_a_discarded_trials_csv_leaves_no_file_and_a_new_writer_clears_stale_temporaries(tmp_path):
+    (tmp_path / ".trials.csv.killed.tmp").write_text("trial\n1\n")     # a coordinator killed mid-run
+    writer = TrialsCsvWriter(tmp_path)
+    assert len(list(tmp_path.iterdir())) == 1                         # only the new writer's temporary
+    writer.write(TrialRecord(trial=1, start_state=0, length=3, iterations=3, solved_states=(0, 0),
+                             start_state_solved=(False, False)))
+    writer.discard()
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_a_summary_says_which_final_policies_its_evaluation_lacked():

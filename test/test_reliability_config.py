@@ -91,6 +91,17 @@ def test_a_learner_refuses_bad_configuration(tmp_path, case, ros_args, names):
     assert_refused(result, elapsed, *[subst.get(n, n) for n in names])
 
 
+def test_a_coordinator_that_cannot_write_its_results_refuses_before_any_trial(tmp_path):
+    # Not after an hour of training, at the halt: trials.csv is opened (streamed) at start.
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    out = blocker / "results"
+    result, elapsed = run_timed(node_command("coordinator_node", "--params-file", GAME, "-p", f"output_dir:={out}"),
+                                quick_env())
+    assert_refused(result, elapsed, "output_dir", str(out), "Not a directory")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]
+
+
 @pytest.mark.parametrize("module", ["world_node", "coordinator_node"])
 def test_world_and_coordinator_refuse_bad_configuration(module):
     result, elapsed = run_timed(node_command(module, "--params-file", GAME, "-p", "discount:=1.0"), quick_env())

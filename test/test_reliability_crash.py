@@ -241,6 +241,8 @@ def test_sigint_and_sigterm_stop_any_node_cleanly(tmp_path, isolated, plan):
         _, meta = load_checkpoint(graph.out / f"robot_{j}_tables.npz")
         assert meta["iterations"] == node_counters(log)["iterations"] > 0
         assert meta["node"]["halted"] is False
+    # No halt, no results: the coordinator's streamed trials.csv stayed a temporary, now removed.
+    assert sorted(p.name for p in graph.out.iterdir()) == ["robot_0_tables.npz", "robot_1_tables.npz"]
 
 
 def _catches_sigterm(pid: int) -> bool:

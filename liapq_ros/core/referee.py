@@ -15,7 +15,7 @@ from .errors import ParameterError
 
 import math
 from dataclasses import asdict, dataclass, field
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -122,13 +122,23 @@ def choose_start_state(reports: Sequence[TrialReport], start_state: int) -> int:
 
 
 class TrialReferee:
-    """Collects each trial's reports, halts by Definition 3 or a budget, records the run."""
+    """Collects each trial's reports, halts by Definition 3 or a budget, records the run.
 
-    def __init__(self, game: GridGame, algorithm: str, budget: Budget):
+    ``records`` holds every trial's :class:`TrialRecord`, unless a ``record_sink`` is
+    given: then it holds only the latest (a checkpoint evaluation may still set its
+    ``v_pi_start``), each earlier one goes to the sink, and :meth:`flush_records` hands
+    over the last at the end. That keeps a long ROS run's memory flat.
+    ``trials_recorded`` counts them either way.
+    """
+
+    def __init__(self, game: GridGame, algorithm: str, budget: Budget,
+                 record_sink: Callable[[TrialRecord], None] | None = None):
         self.game = game
         self.algorithm = algorithm
         self.budget = budget
         self.records: list[TrialRecord] = []
+        self.trials_recorded = 0
+        self.record_sink = record_sink
         self.next_start = game.start_state
         self.iterations = 0
         self._fallback: list[np.ndarray] | None = None
@@ -143,10 +153,12 @@ class TrialReferee:
         if len(reports) != self.game.num_robots or any(r.trial != trial for r in reports):
             raise ValueError(f"need one report per robot for trial {trial}, got {reports}")
         self.iterations = max(r.iterations for r in reports)
+        self.flush_records()
         self.records.append(TrialRecord(
             trial=trial, start_state=self.next_start, length=max(r.steps for r in reports),
             iterations=self.iterations, solved_states=tuple(r.solved_states for r in reports),
             start_state_solved=tuple(r.start_state_solved for r in reports)))
+        self.trials_recorded += 1
         halt = self.halt_reason(reports, trial, elapsed)
         # Unlabeled learners propose nothing, so their trials all start in s0.
         self.next_start = choose_start_state(reports, self.game.start_state)
@@ -192,6 +204,13 @@ class TrialReferee:
 
         return evaluate_joint_policy(game, joint_policy)
 
+    def flush_records(self) -> None:
+        """Hand the records kept so far to the ``record_sink`` (none: keep them)."""
+        if self.record_sink is not None:
+            for record in self.records:
+                self.record_sink(record)
+            self.records.clear()
+
     def record_evaluation(self, evaluation: PolicyEvaluation) -> None:
         if self.records:
             self.records[-1].v_pi_start = evaluation.start_value
@@ -201,7 +220,7 @@ class TrialReferee:
                 final_policies_missing: Sequence[int] = ()) -> RunSummary:
         return RunSummary(
             algorithm=self.algorithm, seed=seed, halted=halt_reason == HALT_SOLVED, halt_reason=halt_reason,
-            trials=len(self.records), iterations=self.iterations,
+            trials=self.trials_recorded, iterations=self.iterations,
             v_star_start=None if optimum is None else optimum.start_value,
             v_pi_start=evaluation.start_value,
             expected_steps_star=None if optimum is None else optimum.expected_steps,

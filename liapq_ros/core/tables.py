@@ -173,29 +173,60 @@ def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
     return meta
 
 
+class AtomicFile:
+    """A file that replaces ``path`` all at once, when it is committed.
+
+    The data goes to a temporary file ``.<name>.<random>.tmp`` in the same directory;
+    :meth:`commit` fsyncs it, moves it over ``path`` (``os.replace``) and fsyncs the directory:
+    a reader, also after a crash at any moment, finds the old file or the new one, never
+    a part of it. :meth:`discard` (or leaving a ``with`` block by an exception) removes
+    the temporary file and leaves ``path`` as it was. The file may stay open for a long
+    time (the coordinator streams ``trials.csv`` through one).
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd, self.temporary = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+        self.handle: BinaryIO = os.fdopen(fd, "wb")
+
+    def commit(self) -> Path:
+        try:
+            self.handle.flush()
+            os.fsync(self.handle.fileno())
+            self.handle.close()
+            os.replace(self.temporary, self.path)
+        except BaseException:
+            self.discard()
+            raise
+        _fsync_directory(self.path.parent)
+        return self.path
+
+    def discard(self) -> None:
+        if not self.handle.closed:
+            self.handle.close()
+        if os.path.exists(self.temporary):
+            os.unlink(self.temporary)
+
+    def __enter__(self) -> "AtomicFile":
+        return self
+
+    def __exit__(self, exc_type, _exc, _tb) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.discard()
+
+
 def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
     """Replace ``path`` atomically with what ``write`` writes to a binary file handle.
 
-    The data goes to a temporary file in the same directory, which is fsynced and then
-    ``os.replace``d over ``path`` (and the directory fsynced): a reader, also after a
-    crash at any moment, finds the old file or the new one, never a part of it. A failed
-    ``write`` leaves ``path`` as it was and removes the temporary file.
+    See :class:`AtomicFile`; a failed ``write`` leaves ``path`` as it was and removes the
+    temporary file.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    _fsync_directory(path.parent)
-    return path
+    with AtomicFile(path) as target:
+        write(target.handle)
+    return target.path
 
 
 def atomic_write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
@@ -222,7 +253,7 @@ def _fsync_directory(directory: Path) -> None:
 
 
 def remove_stale_temporaries(path: str | Path) -> list[Path]:
-    """Delete the temporary files an interrupted :func:`atomic_write_npz` of ``path`` left.
+    """Delete the temporary files an interrupted :class:`AtomicFile` of ``path`` left.
 
     A process killed while writing leaves ``.<name>.<random>.tmp`` beside ``path``; the
     file itself is intact (the old or the new state). Call only while no other process

@@ -8,7 +8,9 @@ after each trial collects every learner's report: it halts when every learner ha
 s0 (Definition 3) or a budget is spent, and otherwise commands the next trial's start
 state (rule in ``liapq_ros.core.referee``). At halt it publishes ``/coordinator/halt``
 (latched), evaluates the learned joint policy exactly, writes ``summary.json`` and
-``trials.csv`` to ``output_dir``, and exits 0.
+``trials.csv`` to ``output_dir``, and exits 0. ``trials.csv`` is streamed a row per trial
+to a temporary file that the halt turns into ``trials.csv``, so memory does not grow with
+the number of trials.
 
 It watches every peer's heartbeat (QoS liveliness): a peer whose lease expired is
 reported missing (log and ``/coordinator/status``), and no halt is declared while one
@@ -29,7 +31,7 @@ from ..core.errors import ParameterError
 from ..core.parameters import COORDINATOR, budget_from_parameters, game_from_parameters, game_signature
 from ..core.protocol import TrialReport
 from ..core.referee import TrialDecision, TrialReferee
-from ..core.results import write_run_outputs
+from ..core.results import TrialsCsvWriter, write_summary
 from ..messages import MalformedMessage, decode_policy, decode_report, decode_world_heartbeat, encode_trial_start
 from .common import (COORDINATOR_STATUS_TOPIC, EXIT_BAD_PARAMETER, EXIT_OK, GAME_TOPIC, HALT_TOPIC, LATCHED_QOS,
                      LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC,
@@ -52,8 +54,11 @@ class CoordinatorNode(GuardedNode):
         values = declare_from_schema(self, COORDINATOR)
         self.values = values
         self.game = game_from_parameters(values)
-        self.referee = TrialReferee(self.game, values["algorithm"], budget_from_parameters(values))
         self.output_dir = values["output_dir"]
+        # trials.csv is streamed (a long run's memory stays flat); opened last, below.
+        self.trials_csv: TrialsCsvWriter | None = None
+        self.referee = TrialReferee(self.game, values["algorithm"], budget_from_parameters(values),
+                                    record_sink=self.write_trial_record)
         n = self.game.num_robots
         self.done = False
         self.exit_code = EXIT_OK
@@ -97,7 +102,18 @@ class CoordinatorNode(GuardedNode):
         self.game_pub.publish(String(data=json.dumps(protocol, sort_keys=True)))
         self.create_timer(0.1, self.on_timer)
         self.create_timer(1.0, self.publish_status)
+        if self.output_dir:
+            try:
+                self.trials_csv = TrialsCsvWriter(self.output_dir)
+            except OSError as exc:
+                raise ParameterError("output_dir", f"cannot write results to {self.output_dir!r}: "
+                                                   f"{exc.strerror or exc}") from None
         self.get_logger().info(f"waiting for {n} learners and the world ({values['algorithm']})")
+
+    def write_trial_record(self, record) -> None:
+        """The referee's record sink: a row of trials.csv (or nothing without output_dir)."""
+        if self.trials_csv is not None:
+            self.trials_csv.write(record)
 
     # ----------------------------------------------------------------------------------
     # Peers: presence (liveliness), identity (instance ids)
@@ -305,7 +321,7 @@ class CoordinatorNode(GuardedNode):
         self.halt_time = time.monotonic()
         self.wall_s = self.halt_time - (self.start_time or self.halt_time)
         self.halt_pub.publish(String(data=reason))
-        self.get_logger().info(f"halt: {reason} after {len(self.referee.records)} trials, "
+        self.get_logger().info(f"halt: {reason} after {self.referee.trials_recorded} trials, "
                                f"{self.referee.iterations} iterations")
         self.try_finish()
 
@@ -329,8 +345,11 @@ class CoordinatorNode(GuardedNode):
         summary = self.referee.summary(self.values["seed"], self.halt_reason, evaluation,
                                        optimum_if_feasible(self.game), self.wall_s, self.last_reports,
                                        final_policies_missing=missing)
-        if self.output_dir:
-            write_run_outputs(self.output_dir, summary, self.referee.records)
+        self.referee.flush_records()
+        if self.trials_csv is not None:
+            self.trials_csv.commit()
+            self.trials_csv = None
+            write_summary(self.output_dir, summary)
         self.get_logger().info("summary " + json.dumps(summary.to_json_dict()))
         self.done = True
 
@@ -355,7 +374,7 @@ class CoordinatorNode(GuardedNode):
             self.begin_halt("max_wall_time")
 
     def counters(self) -> dict:
-        return {"trial": self.trial, "trials_done": len(self.referee.records), "iterations": self.referee.iterations,
+        return {"trial": self.trial, "trials_done": self.referee.trials_recorded, "iterations": self.referee.iterations,
                 "aborted_trials": self.aborted_trials, "dropped_malformed": self.dropped_malformed,
                 "dropped_out_of_protocol": self.dropped_out_of_protocol}
 
@@ -373,6 +392,9 @@ class CoordinatorNode(GuardedNode):
             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()]))
 
     def shutdown_hook(self) -> None:
+        if self.trials_csv is not None:     # ended before the halt's results: no trials.csv
+            self.trials_csv.discard()
+            self.trials_csv = None
         if self.exit_code != EXIT_BAD_PARAMETER:
             exit_log(self, "counters " + json.dumps(self.counters()))
 
