@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from rosgraph_util import REPO, TINY_GAME, liapq, read_summary, read_tables, read_trials_csv, require_rclpy, set_args
 from test_reliability_support import isolated_env, node_counters
@@ -52,7 +53,12 @@ def test_injected_bad_messages_are_dropped_and_change_nothing(tmp_path):
     finally:
         if graph.poll() is None:
             graph.kill()
-        inj_out, inj_err = injector.communicate(timeout=60)
+        try:
+            inj_out, inj_err = injector.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            injector.kill()
+            _, inj_err = injector.communicate()
+            pytest.fail(f"the injector did not see the halt within 60 s of the graph's end: {inj_err[-2000:]}")
     assert graph.returncode == 0, stderr[-4000:]
     assert injector.returncode == 0, inj_err[-3000:]
     sent = json.loads(inj_out.strip().splitlines()[-1])
@@ -101,8 +107,9 @@ def inject(seconds: float, num_robots: int = 2) -> dict:
 
     from liapq_ros.core.parameters import game_from_parameters, parse_set_option, resolve_node_parameters
     from liapq_ros.messages import decode_step, encode_step
-    from liapq_ros.nodes.common import (GAME_TOPIC, HALT_TOPIC, HEARTBEAT_QOS, LATCHED_QOS, PROTOCOL_QOS, STEP_TOPIC,
-                                        TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC, robot_topic)
+    from liapq_ros.nodes.common import (GAME_TOPIC, HALT_TOPIC, HEARTBEAT_QOS, LATCHED_QOS, LATCHED_SUB_QOS,
+                                        PROTOCOL_QOS, STEP_TOPIC, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC,
+                                        robot_topic)
 
     game = game_from_parameters(resolve_node_parameters("world", dict(parse_set_option(s) for s in TINY_GAME)))
     rclpy.init()
@@ -123,7 +130,8 @@ def inject(seconds: float, num_robots: int = 2) -> dict:
     node.create_subscription(Float64MultiArray, STEP_TOPIC,
                              lambda m: real_steps.append(m) if theirs(m) else None, PROTOCOL_QOS)
     node.create_subscription(String, HALT_TOPIC,
-                             lambda m: halted.append(m.data) if m.data in HALT_REASONS else None, LATCHED_QOS)
+                             lambda m: halted.append(m.data) if m.data in HALT_REASONS else None,
+                             LATCHED_SUB_QOS)   # depth 20: our own bad halts must not overwrite the real one
     pub = {
         "step": node.create_publisher(Float64MultiArray, STEP_TOPIC, PROTOCOL_QOS),
         "trial_start": node.create_publisher(Int64MultiArray, TRIAL_START_TOPIC, LATCHED_QOS),

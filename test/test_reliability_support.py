@@ -177,7 +177,7 @@ class Monitor:
         from diagnostic_msgs.msg import DiagnosticStatus
         from std_msgs.msg import Float64MultiArray, String
 
-        from liapq_ros.nodes.common import LATCHED_QOS, MONITOR_QOS, PROTOCOL_QOS
+        from liapq_ros.nodes.common import LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS
         from liapq_ros.observer import BackgroundNode
 
         self.observer = BackgroundNode("reliability_monitor")
@@ -192,7 +192,7 @@ class Monitor:
             self.node.create_subscription(DiagnosticStatus, topic,
                                           lambda msg, topic=topic: self._on_status(topic, msg), MONITOR_QOS)
         self.node.create_subscription(Float64MultiArray, "/world/step", self._on_step, PROTOCOL_QOS)
-        self.node.create_subscription(String, "/coordinator/halt", self._on_halt, LATCHED_QOS)
+        self.node.create_subscription(String, "/coordinator/halt", self._on_halt, LATCHED_SUB_QOS)
         self.observer.start()
 
     def _on_status(self, topic, msg):

@@ -77,22 +77,22 @@ class _Recorder:
         from std_msgs.msg import Bool, Float64MultiArray, Int64MultiArray, String
         from visualization_msgs.msg import MarkerArray
 
-        from liapq_ros.nodes.common import LATCHED_QOS, MONITOR_QOS, PROTOCOL_QOS
+        from liapq_ros.nodes.common import LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS
         from liapq_ros.observer import BackgroundNode
 
         self.observer = BackgroundNode("test_recorder")
         self.node = self.observer.node
         self.messages: dict[str, list] = {}
-        topics = [("/world/step", Float64MultiArray, PROTOCOL_QOS), ("/world/markers", MarkerArray, LATCHED_QOS),
+        topics = [("/world/step", Float64MultiArray, PROTOCOL_QOS), ("/world/markers", MarkerArray, LATCHED_SUB_QOS),
                   ("/world/status", DiagnosticStatus, MONITOR_QOS),
-                  ("/coordinator/trial_start", Int64MultiArray, LATCHED_QOS),
-                  ("/coordinator/halt", String, LATCHED_QOS), ("/coordinator/game_parameters", String, LATCHED_QOS),
+                  ("/coordinator/trial_start", Int64MultiArray, LATCHED_SUB_QOS),
+                  ("/coordinator/halt", String, LATCHED_SUB_QOS), ("/coordinator/game_parameters", String, LATCHED_SUB_QOS),
                   ("/coordinator/status", DiagnosticStatus, MONITOR_QOS)]
         for j in range(num_robots):
             topics += [(f"/robot_{j}/action", Int64MultiArray, PROTOCOL_QOS),
                        (f"/robot_{j}/trial_report", Int64MultiArray, PROTOCOL_QOS),
-                       (f"/robot_{j}/start_state_solved", Bool, LATCHED_QOS),
-                       (f"/robot_{j}/policy", Int64MultiArray, LATCHED_QOS),
+                       (f"/robot_{j}/start_state_solved", Bool, LATCHED_SUB_QOS),
+                       (f"/robot_{j}/policy", Int64MultiArray, LATCHED_SUB_QOS),
                        (f"/robot_{j}/progress", DiagnosticStatus, MONITOR_QOS)]
         for name, kind, qos in topics:
             self.messages[name] = []
