@@ -306,6 +306,4 @@ if __name__ == "__main__":
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         print(json.dumps(inject(args.seconds)))
     else:
-        import pytest
-
         sys.exit(pytest.main([__file__, "-q"]))
