@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Speed and memory of the in-process engine (``liapq_ros.core``), against a baseline.
+"""
+Speed and memory of the in-process engine (``liapq_ros.core``), against a baseline.
 
 Run from the repository root::
 
@@ -22,7 +23,8 @@ of records (shared read-only arrays counted once), with ``len(records)`` per lea
 
 Times are CPU times of this process (``time.process_time``), so that time spent waiting
 for the CPU on a loaded machine does not count. Speed is reported as a ratio against a
-baseline measured in the same run, on the same machine right after the engine: a minimal pure-Python tabular Q-learning loop on the same
+baseline measured in the same run, on the same machine right after the engine: a minimal pure-Python
+tabular Q-learning loop on the same
 game (one centralized agent choosing the joint action, Q-values in a dict of lists,
 epsilon-greedy, the game's pure-Python ``GridGame.outcome`` for the moves and
 ``random.Random`` for the draws) for the same number of steps. ``ratio`` = engine
@@ -67,7 +69,7 @@ def make_engine(game: GridGame, algorithm: str, budget: Budget, seed: int = SEED
 
 
 def run_trials(engine: Engine) -> None:
-    """The trial loop of ``Engine.run``, without its final exact policy evaluation."""
+    """Return the trial loop of ``Engine.run``, without its final exact policy evaluation."""
     referee = engine.referee
     decision = referee.first_trial()
     while decision.halt_reason is None:
@@ -90,7 +92,8 @@ def records_memory(engine: Engine) -> tuple[int, list[int]]:
 
 
 def baseline_q_learning(game: GridGame, steps: int, max_trial_steps: int = 500, seed: int = SEED) -> float:
-    """Steps per second of a minimal pure-Python tabular Q-learning loop on ``game``.
+    """
+    Measure the steps per second of a minimal pure-Python tabular Q-learning loop on ``game``.
 
     One agent chooses the joint action (4^n of them) epsilon-greedily from a dict of lists,
     learns the team reward with a constant learning rate, and restarts from s0 at the

@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""How fast does a Fast DDS subscriber notice a SIGKILLed publisher process?
+"""
+Measure how fast a Fast DDS subscriber notices a SIGKILLed publisher process.
 
 The measuring process owns a subscription; a child process publishes at
 20 Hz. Once the subscription has received messages and reports the writer
@@ -70,7 +71,8 @@ def run_publisher(lease_s: float | None) -> None:
 
 def measure(lease_s: float | None, trials: int, timeout_s: float,
             env: dict, kill_signal: int = signal.SIGKILL) -> list[dict]:
-    """Run ``trials`` kill experiments; return one dict per trial.
+    """
+    Run ``trials`` kill experiments; return one dict per trial.
 
     ``kill_signal`` defaults to SIGKILL (a crash); SIGINT measures a clean
     shutdown for comparison.

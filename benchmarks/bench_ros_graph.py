@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""ROS-graph steps per second against a bare rclpy lock-step loop, measured in one run.
+"""
+ROS-graph steps per second against a bare rclpy lock-step loop, measured in one run.
 
 The graph: `liapq launch` (world, two learners, coordinator as separate processes) on the
 paper scenario (config/paper_p099.yaml) with a trial budget, so it steps steadily; its
@@ -66,9 +67,11 @@ def main(argv=None) -> int:
     print(f"liapq graph ({args.algorithm}, paper p=0.99, {graph['trials']} trials): "
           f"{graph['steps_per_s']:8.0f} steps/s, {graph['rounds_per_s']:.0f} rounds/s "
           f"({graph['iterations']} steps in {graph['wall_s']:.1f} s)")
-    print(f"ratio graph steps/s / bare EventsExecutor rounds/s:          {graph['steps_per_s'] / events['rounds_per_s']:.2f}")
-    print(f"ratio graph rounds/s / bare EventsExecutor rounds/s:         {graph['rounds_per_s'] / events['rounds_per_s']:.2f}")
-    print(f"ratio graph steps/s / bare SingleThreadedExecutor rounds/s:  {graph['steps_per_s'] / single['rounds_per_s']:.2f}")
+    ratios = [("steps/s", "EventsExecutor", graph["steps_per_s"] / events["rounds_per_s"]),
+              ("rounds/s", "EventsExecutor", graph["rounds_per_s"] / events["rounds_per_s"]),
+              ("steps/s", "SingleThreadedExecutor", graph["steps_per_s"] / single["rounds_per_s"])]
+    for what, executor, ratio in ratios:
+        print(f"{f'ratio graph {what} / bare {executor} rounds/s:':60s} {ratio:.2f}")
     return 0
 
 

@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Bare-rclpy lock-step baseline: world <-> N learners in separate processes.
+"""
+Bare-rclpy lock-step baseline: world <-> N learners in separate processes.
 
 Topology (one OS process each, Fast DDS, reliable QoS, depth 10)::
 
@@ -56,8 +57,7 @@ def _qos():
 
 
 def make_executor(kind: str):
-    """Return a fresh ``SingleThreadedExecutor`` or experimental
-    ``EventsExecutor`` for ``kind`` in :data:`EXECUTORS`."""
+    """Return a fresh ``SingleThreadedExecutor`` or ``EventsExecutor`` for ``kind`` in :data:`EXECUTORS`."""
     if kind == 'single':
         from rclpy.executors import SingleThreadedExecutor
         return SingleThreadedExecutor()
@@ -68,7 +68,8 @@ def make_executor(kind: str):
 
 
 def spin_until_done(executor, future, timeout_s: float | None = None) -> None:
-    """``spin_until_future_complete`` that is safe for both executors.
+    """
+    ``spin_until_future_complete`` that is safe for both executors.
 
     rclpy 7.1.x's ``EventsExecutor.spin_until_future_complete`` never returns
     with ``timeout_sec=None`` (busy, and deaf to SIGINT/SIGTERM) and returns
@@ -79,8 +80,11 @@ def spin_until_done(executor, future, timeout_s: float | None = None) -> None:
 
 
 def bench_env(domain_id: int, base: dict | None = None) -> dict:
-    """Full copy of ``base`` (default ``os.environ``) with an isolated DDS
-    domain: ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE``."""
+    """
+    Return a full copy of ``base`` (default ``os.environ``) with an isolated DDS domain.
+
+    ``ROS_DOMAIN_ID`` and ``ROS_AUTOMATIC_DISCOVERY_RANGE`` are set.
+    """
     env = dict(os.environ if base is None else base)
     env['ROS_DOMAIN_ID'] = str(domain_id)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -89,7 +93,7 @@ def bench_env(domain_id: int, base: dict | None = None) -> dict:
 
 
 def default_domain_id() -> int:
-    """A domain id in 101..200 derived from the pid (valid for Fast DDS)."""
+    """Return a domain id in 101..200 derived from the pid (valid for Fast DDS)."""
     return 101 + os.getpid() % 100
 
 
@@ -97,7 +101,8 @@ def default_domain_id() -> int:
 def run_world(executor_kind: str, n_learners: int, duration_s: float,
               warmup_s: float, payload_len: int,
               match_timeout_s: float) -> dict:
-    """World process body: drive the lock-step loop and return statistics.
+    """
+    World process body: drive the lock-step loop and return statistics.
 
     Waits until every learner's step subscription and action publisher are
     matched, runs ``warmup_s`` of uncounted rounds, then counts rounds for
@@ -230,8 +235,11 @@ def run_world(executor_kind: str, n_learners: int, duration_s: float,
 
 # -- learner role --------------------------------------------------------------
 def run_learner(executor_kind: str, index: int, action_len: int) -> None:
-    """Learner process body: answer every step with ``action_len`` ints
-    (the step number first) until the stop marker arrives."""
+    """
+    Run a learner process: answer every step until the stop marker arrives.
+
+    Each answer has ``action_len`` ints, the step number first.
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
@@ -275,7 +283,8 @@ def measure_lockstep(executor: str = 'single', duration_s: float = 5.0,
                      warmup_s: float = 0.5, match_timeout_s: float = 20.0,
                      python: str | None = None,
                      env: dict | None = None) -> dict:
-    """Run one world + ``n_learners`` learner processes and return stats.
+    """
+    Run one world + ``n_learners`` learner processes and return stats.
 
     :param executor: ``'single'`` (SingleThreadedExecutor) or ``'events'``
         (rclpy.experimental.EventsExecutor), used in every process.

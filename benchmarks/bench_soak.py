@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Soak benchmark (not a test): the paper scenario over ROS for N minutes.
+"""
+Soak benchmark (not a test): the paper scenario over ROS for N minutes.
 
     python benchmarks/bench_soak.py                  # 10 minutes
     python benchmarks/bench_soak.py --minutes 2 --sample 10
@@ -202,7 +203,8 @@ def main(argv=None) -> int:
         for name in NODES:
             series = [s["rss_mib"].get(name) for s in run["samples"] if s["rss_mib"].get(name) is not None]
             if series:
-                print(f"  RSS {name:16s}: first {series[0]:.1f} MiB, last {series[-1]:.1f} MiB, max {max(series):.1f} MiB")
+                print(f"  RSS {name:16s}: first {series[0]:.1f} MiB, last {series[-1]:.1f} MiB, "
+                      f"max {max(series):.1f} MiB")
         if first and last:
             print(f"  known states: {first['known_states']} -> {last['known_states']}")
             # Growth against what grows: a learner's known states, the coordinator's trials.

@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Fingerprints of in-process learning runs, to check that an optimization changes nothing.
+"""
+Fingerprints of in-process learning runs, to check that an optimization changes nothing.
 
 Runs :class:`liapq_ros.core.engine.Engine` on a fixed set of scenarios and prints one
 SHA-256 per scenario over everything a learning run produces:
@@ -19,6 +20,10 @@ Usage::
     PYTHONPATH=. python benchmarks/fingerprint_core.py                # print the hashes
     PYTHONPATH=. python benchmarks/fingerprint_core.py --save FILE    # ... and save them
     PYTHONPATH=. python benchmarks/fingerprint_core.py --check FILE   # compare, exit 1 on change
+    PYTHONPATH=. python benchmarks/fingerprint_core.py --quick --check benchmarks/fingerprint_core_quick.json
+
+``--quick`` runs ``paper_apq`` for 50 trials instead of 500 (its trials are long: 233k
+iterations), the others in full; ``test/test_core_fingerprints.py`` checks that set.
 
 Scenarios (seed 1 everywhere, the paper's parameters otherwise):
 
@@ -49,18 +54,25 @@ PAPER_STARTS = ((0, 0), (7, 0))
 PAPER_GOALS = ((7, 4), (0, 4))
 
 
-def scenarios() -> dict[str, tuple[GridGame, str, int]]:
-    """name -> (game, algorithm, trials)."""
+#: Trial counts of ``--quick`` where they differ from the full run.
+QUICK_TRIALS = {"paper_apq": 50}
+
+
+def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int]]:
+    """Return name -> (game, algorithm, trials); ``quick``: :data:`QUICK_TRIALS` where given."""
     paper = GridGame(8, 8, PAPER_STARTS, PAPER_GOALS, success_probability=0.99)
     paper_08 = GridGame(8, 8, PAPER_STARTS, PAPER_GOALS, success_probability=0.8)
     three = GridGame(6, 6, ((0, 0), (5, 0), (0, 5)), ((5, 3), (0, 3), (5, 5)), success_probability=0.99)
-    return {
+    full = {
         "paper_liapq": (paper, "liapq", 3000),
         "paper_iapq": (paper, "iapq", 500),
         "paper_apq": (paper, "apq", 500),
         "paper_p08_liapq": (paper_08, "liapq", 2000),
         "three_6x6_liapq": (three, "liapq", 300),
     }
+    if not quick:
+        return full
+    return {name: (game, algorithm, QUICK_TRIALS.get(name, trials)) for name, (game, algorithm, trials) in full.items()}
 
 
 def make_engine(game: GridGame, algorithm: str, trials: int, seed: int = 1) -> Engine:
@@ -100,7 +112,8 @@ def fingerprint(engine: Engine) -> str:
 
 
 def run_learning_only(engine: Engine) -> None:
-    """The trial loop of :meth:`Engine.run` without the final policy evaluation.
+    """
+    Return the trial loop of :meth:`Engine.run` without the final policy evaluation.
 
     The evaluation only reads the learners' tables, so the fingerprint is the same; it is
     skipped because the exact evaluation of a policy that never arrives (APQ) is slow.
@@ -130,12 +143,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--save", type=Path, help="write the hashes to this JSON file")
     parser.add_argument("--check", type=Path, help="compare against the hashes in this JSON file")
     parser.add_argument("--only", nargs="*", help="run only these scenarios")
+    parser.add_argument("--quick", action="store_true", help="fewer trials for paper_apq (QUICK_TRIALS)")
     parser.add_argument("--learning-only", action="store_true",
                         help="drive the trial loop directly, without Engine.run's final evaluation")
     args = parser.parse_args(argv)
     expected = json.loads(args.check.read_text()) if args.check else {}
     hashes, changed = {}, []
-    for name, (game, algorithm, trials) in scenarios().items():
+    for name, (game, algorithm, trials) in scenarios(args.quick).items():
         if args.only and name not in args.only:
             continue
         digest, iterations, seconds = run_scenario(game, algorithm, trials, args.learning_only)

@@ -1,4 +1,5 @@
-"""Two robots: world, one learner per robot (namespaces robot_0, robot_1) and coordinator.
+"""
+Two robots: world, one learner per robot (namespaces robot_0, robot_1) and coordinator.
 
     ros2 launch liapq_ros two_robots.launch.py
     ros2 launch liapq_ros two_robots.launch.py game:=paper_p099.yaml output_dir:=/tmp/liapq

@@ -1,10 +1,11 @@
-"""``liapq launch``: the whole ROS graph as separate processes, until the coordinator halts.
+"""
+``liapq launch``: the whole ROS graph as separate processes, until the coordinator halts.
 
 The stand-in for ``ros2 launch liapq_ros two_robots.launch.py`` where the launch system is
 not installed: it starts the world, one learner per robot (namespace ``robot_<j>``) and
 the coordinator, each with the same ``--params-file`` arguments and the ``--set``
-overrides (in a last parameter file, so they win as they do in-process), shows their logs prefixed by node, and returns the coordinator's
-exit code. Ctrl-C stops every process.
+overrides (in a last parameter file, so they win as they do in-process), shows their logs
+prefixed by node, and returns the coordinator's exit code. Ctrl-C stops every process.
 """
 
 from __future__ import annotations
@@ -20,12 +21,13 @@ from .launcher import run_graph
 
 
 def node_command(module: str, ros_args: list[str]) -> list[str]:
-    """A node process: this interpreter running the node module (no PATH lookup needed)."""
+    """Return a node process: this interpreter running the node module (no PATH lookup needed)."""
     return [sys.executable, "-m", f"liapq_ros.nodes.{module}", "--ros-args", *ros_args]
 
 
 def overrides_file(path: Path, overrides: list[tuple[str, object]], num_robots: int, output_dir: str) -> Path:
-    """A parameter file that gives ``--set`` values and ``output_dir`` the last word.
+    """
+    Return a parameter file that gives ``--set`` values and ``output_dir`` the last word.
 
     A ``-p`` argument is a ``/**`` entry, which rcl applies before a node's own section
     (say ``/coordinator`` in coordinator.yaml); a section per node name, passed after every
@@ -38,6 +40,7 @@ def overrides_file(path: Path, overrides: list[tuple[str, object]], num_robots: 
     for j in range(num_robots):
         sections[f"/robot_{j}/learner"] = {"ros__parameters": dict(values, output_dir=output_dir)}
     sections["/coordinator"] = {"ros__parameters": dict(values, output_dir=output_dir)}
+
     class _NoAliases(yaml.SafeDumper):   # rcl refuses YAML anchors and aliases
         def ignore_aliases(self, data):
             return True
@@ -47,7 +50,7 @@ def overrides_file(path: Path, overrides: list[tuple[str, object]], num_robots: 
 
 
 def graph_commands(files: list[str], num_robots: int) -> list[tuple[str, list[str]]]:
-    """The node processes of the graph with their ROS arguments."""
+    """Return the node processes of the graph with their ROS arguments."""
     common = []
     for path in files:
         common += ["--params-file", str(path)]

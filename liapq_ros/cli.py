@@ -1,4 +1,5 @@
-"""The ``liapq`` command: the in-process engine and the ROS graph from one set of parameter files.
+"""
+The ``liapq`` command: the in-process engine and the ROS graph from one set of parameter files.
 
     liapq optimum   [--params-file F ...] [--set NAME=VALUE ...] [--json]
     liapq train     [--params-file F ...] [--set NAME=VALUE ...] [--max-trials N] [--out DIR] [--json]

@@ -1,4 +1,5 @@
-"""Minimal process-graph launcher (a stand-in for ``ros2 launch``).
+r"""
+Minimal process-graph launcher (a stand-in for ``ros2 launch``).
 
 Stdlib only, and nothing from ROS is imported: this module starts the node
 executables (world, learners, coordinator) as separate OS processes, streams
@@ -71,7 +72,8 @@ _output_lock = threading.Lock()
 
 
 def _load_prctl():
-    """Return libc's ``prctl`` (Linux only) or ``None``.
+    """
+    Return libc's ``prctl`` (Linux only) or ``None``.
 
     The library is loaded in the parent so that the ``preexec_fn`` run in the
     forked child only makes one plain C call (no imports, no allocation).
@@ -116,7 +118,8 @@ def _write_line(stream: IO[str], line: str) -> None:
 
 
 class NodeProcess:
-    """One child process of the graph, with prefixed output streaming.
+    """
+    One child process of the graph, with prefixed output streaming.
 
     :param name: label used in the ``[name] `` output prefix and messages.
     :param argv: command and arguments (no shell).
@@ -180,12 +183,12 @@ class NodeProcess:
 
     @property
     def pid(self) -> int | None:
-        """The child's pid (also its process-group id), once started."""
+        """Return the child's process id (also its process group's), once started."""
         return self.popen.pid if self.popen is not None else None
 
     @property
     def returncode(self) -> int | None:
-        """Normalized exit status, or ``None`` while running / not started."""
+        """Return the normalized exit status, or ``None`` while running / not started."""
         if self.popen is None or self.popen.returncode is None:
             return None
         return normalize_returncode(self.popen.returncode)
@@ -201,7 +204,8 @@ class NodeProcess:
         return self.popen is not None and self.poll() is None
 
     def signal_group(self, sig: int) -> None:
-        """Send ``sig`` to the child's whole process group.
+        """
+        Send ``sig`` to the child's whole process group.
 
         Also used after the leader exited, to reach leftover grandchildren;
         a vanished group is ignored.
@@ -229,7 +233,8 @@ def stop_all(procs: Iterable[NodeProcess],
              sigterm_grace: float = SIGTERM_GRACE_S,
              log: IO[str] | None = None,
              hurry: Callable[[], bool] | None = None) -> None:
-    """Stop ``procs`` in parallel: SIGINT, then SIGTERM, then SIGKILL.
+    """
+    Stop ``procs`` in parallel: SIGINT, then SIGTERM, then SIGKILL.
 
     Every still-running child's process group gets SIGINT; those alive after
     ``sigint_grace`` seconds get SIGTERM; those alive ``sigterm_grace``
@@ -300,7 +305,8 @@ def run_graph(commands: list[tuple[str, list[str]]],
               settle: float = SETTLE_S,
               stdout: IO[str] | None = None,
               stderr: IO[str] | None = None) -> int:
-    """Run a graph of processes until the ``wait_for`` process exits.
+    """
+    Run a graph of processes until the ``wait_for`` process exits.
 
     :param commands: ``(name, argv)`` pairs, started in this order; names must
         be unique.

@@ -1,4 +1,5 @@
-"""RViz markers of the grid world (``visualization_msgs/MarkerArray`` on ``/world/markers``).
+"""
+RViz markers of the grid world (``visualization_msgs/MarkerArray`` on ``/world/markers``).
 
 Frame ``map``, one metre per cell, cell (x, y) centred at (x + 0.5, y + 0.5). Namespaces:
 ``grid`` (cell lines), ``obstacles``, ``goals`` (one flat square per robot, in its colour),

@@ -1,4 +1,5 @@
-"""The protocol objects of ``liapq_ros.core.protocol`` as standard ROS messages.
+"""
+The protocol objects of ``liapq_ros.core.protocol`` as standard ROS messages.
 
 Only common_interfaces types are used (an ament_python package cannot generate messages).
 Array layouts are fixed and documented in the README; the one ``layout.dim`` label of each
@@ -124,7 +125,8 @@ REPORT_LABEL = ("trial,robot,steps,iterations,start_state_solved,proposal,propos
 
 
 def encode_report(report: TrialReport, instance: int) -> Int64MultiArray:
-    """``/robot_<j>/trial_report``: the learner's end-of-trial report (trial 0: ready).
+    """
+    ``/robot_<j>/trial_report``: the learner's end-of-trial report (trial 0: ready).
 
     ``instance`` identifies the learner process (see :func:`new_instance_id`), so the
     coordinator can tell a restarted learner, or a second one for the same robot.
@@ -135,7 +137,7 @@ def encode_report(report: TrialReport, instance: int) -> Int64MultiArray:
 
 
 def decode_report(game: GridGame, msg: Int64MultiArray) -> tuple[TrialReport, int]:
-    """The report and the sending learner's instance id."""
+    """Return the report and the sending learner's instance id."""
     data = list(msg.data)
     if len(data) != 10:
         raise MalformedMessage(f"trial report has {len(data)} values, expected 10")
@@ -153,7 +155,8 @@ def decode_report(game: GridGame, msg: Int64MultiArray) -> tuple[TrialReport, in
 # Heartbeats: who is alive (QoS liveliness) and which process it is (instance id)
 # --------------------------------------------------------------------------------------
 def new_instance_id() -> int:
-    """A random positive id for one node process (not drawn from the run's seeded streams).
+    """
+    Return a random positive id for one node process (not drawn from the run's seeded streams).
 
     Below 2^52, so it also travels exactly in a float64 array.
     """
@@ -232,7 +235,8 @@ def start_observation_problem(game: GridGame, obs: StepObservation) -> str | Non
 def next_observation_problem(game: GridGame, max_trial_steps: int, obs: StepObservation,
                              previous: StepObservation, robot: int, my_action: int,
                              my_in_solved_state: bool) -> str | None:
-    """Why ``obs`` cannot follow ``previous`` given this learner's reply, or None.
+    """
+    Why ``obs`` cannot follow ``previous`` given this learner's reply, or None.
 
     ``obs`` must continue the lock step: the same trial, the next step, starting where
     ``previous`` ended, with the action this learner sent, and an outcome the game can
@@ -259,6 +263,8 @@ def next_observation_problem(game: GridGame, max_trial_steps: int, obs: StepObse
     if obs.trial_end != (obs.terminal or obs.step >= max_trial_steps):
         return "trial_end does not follow from the terminal state and max_trial_steps"
     return None
+
+
 TRIAL_START_LABEL = "trial,start_state,start_state_xy[2n]"
 
 

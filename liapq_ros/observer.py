@@ -1,4 +1,5 @@
-"""Watch a running graph from a Python process: an rclpy node spun in a background thread.
+"""
+Watch a running graph from a Python process: an rclpy node spun in a background thread.
 
 For tests, benchmarks and notebooks that subscribe to the graph's topics while doing
 something else (starting and killing nodes, sampling memory)::
@@ -22,7 +23,8 @@ from rclpy.executors import SingleThreadedExecutor
 
 
 class BackgroundNode:
-    """An rclpy node in its own context, its callbacks run by a daemon thread once started.
+    """
+    An rclpy node in its own context, its callbacks run by a daemon thread once started.
 
     ``domain_id`` None takes ``ROS_DOMAIN_ID`` from the environment, as a node process would.
     Create the subscriptions on ``node``, then :meth:`start`; :meth:`close` stops the

@@ -86,6 +86,7 @@ def test_optimum_set_overrides_the_file(tmp_path, capsys):
     assert round(json.loads(out)["v_star_start"], 5) == -0.31412
 
 
+@pytest.mark.ros
 def test_optimum_in_a_subprocess(tmp_path):
     proc = run_subprocess(["optimum", "--params-file", str(paper_file(tmp_path, 0.99)), "--json"], tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -213,6 +214,7 @@ def test_argparse_errors_are_one_line(capsys):
     (["train", "--set", "discount=1"], "discount"),
     (["train", "--params-file", "does/not/exist.yaml"], "does/not/exist.yaml"),
 ])
+@pytest.mark.ros
 def test_bad_input_in_a_subprocess(tmp_path, args, name):
     out_dir = tmp_path / "out"
     proc = run_subprocess([*args, "--out", str(out_dir)], tmp_path)

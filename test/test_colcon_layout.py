@@ -1,4 +1,5 @@
-"""Real ``colcon build`` of this repository into a temporary workspace.
+"""
+Real ``colcon build`` of this repository into a temporary workspace.
 
 The build uses colcon from PyPI (``colcon-core``, ``colcon-ros``,
 ``colcon-python-setup-py``) running under the same interpreter as pytest, so
@@ -27,6 +28,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.ros
+
 PACKAGE = 'liapq_ros'
 REPO_ROOT = Path(__file__).resolve().parents[1]
 EXECUTABLES = ('world', 'learner', 'coordinator', 'liapq')
@@ -34,7 +37,8 @@ BUILD_TIMEOUT_S = 300
 
 
 def _colcon_command() -> list[str]:
-    """Return the argv prefix that runs colcon under the current interpreter.
+    """
+    Return the argv prefix that runs colcon under the current interpreter.
 
     Prefers the ``colcon`` script next to ``sys.executable`` (same venv), and
     falls back to importing ``colcon_core`` directly with this interpreter.
@@ -62,7 +66,8 @@ def _require_colcon() -> None:
 
 
 def colcon_build(tmp_path: Path, source: Path = REPO_ROOT) -> Path:
-    """Run a real ``colcon build`` of ``source`` with ``tmp_path`` as workspace.
+    """
+    Run a real ``colcon build`` of ``source`` with ``tmp_path`` as workspace.
 
     The source tree is used in place (``--base-paths``); colcon writes nothing
     into it (build, install and log bases all live under ``tmp_path``).
@@ -102,7 +107,8 @@ def colcon_build(tmp_path: Path, source: Path = REPO_ROOT) -> Path:
 
 
 def installed_env(install_prefix: Path, base: dict | None = None) -> dict:
-    """Return an environment for running executables from ``install_prefix``.
+    """
+    Return an environment for running executables from ``install_prefix``.
 
     Equivalent to sourcing ``install/setup.sh`` for this one package: prepends
     the package's ``site-packages`` to ``PYTHONPATH`` and the prefix to
@@ -168,8 +174,11 @@ def test_config_and_launch_installed(install_prefix):
 
 
 def test_python_package_importable_from_install(install_prefix):
-    """With the colcon env, the installed copy (not the source) is imported
-    and its console_scripts metadata is visible to importlib.metadata."""
+    """
+    With the colcon env, the installed copy (not the source) is imported.
+
+    Its console_scripts metadata is visible to importlib.metadata.
+    """
     code = (
         'import importlib.metadata as md, liapq_ros, sys\n'
         'eps = sorted(e.name for e in md.distribution("liapq_ros")'
@@ -192,8 +201,11 @@ def test_python_package_importable_from_install(install_prefix):
 
 
 def test_installed_executables_run_the_default_scenario_to_its_halt(install_prefix, tmp_path):
-    """lib/liapq_ros/{world,learner,coordinator} with share/liapq_ros/config, as
-    ``ros2 run liapq_ros <node> --ros-args --params-file ...`` would start them."""
+    """
+    Run lib/liapq_ros/{world,learner,coordinator} with share/liapq_ros/config.
+
+    As ``ros2 run liapq_ros <node> --ros-args --params-file ...`` would start them.
+    """
     import json
     from rosgraph_util import ros_domain_id
 

@@ -13,7 +13,8 @@ R, HIT, GAMMA = -0.04, -0.3, 0.9
 
 
 def parallel_game(p: float) -> GridGame:
-    """2 x 2: robot 0 (0,0) -> (1,0) on row 0, robot 1 (0,1) -> (1,1) on row 1.
+    """
+    2 x 2: robot 0 (0,0) -> (1,0) on row 0, robot 1 (0,1) -> (1,1) on row 1.
 
     cells: 0 = (0,0), 1 = (1,0), 2 = (0,1), 3 = (1,1); s0 = 0 + 4 * 2 = 8, terminal = 1 + 4 * 3 = 13.
     """
@@ -232,7 +233,7 @@ def test_direct_and_iterative_evaluations_agree():
 
 
 def _chain_of(game, table):
-    """The Markov chain of a joint policy table, in evaluate_joint_policy's state order."""
+    """Return the Markov chain of a joint policy table, in evaluate_joint_policy's state order."""
     start = game.start_state
     index, order, rows = {start: 0}, [start], []
     k = 0

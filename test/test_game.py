@@ -16,7 +16,7 @@ STEP, HIT = -0.04, -0.3
 
 
 def corridor(width: int, starts, goals, **kwargs) -> GridGame:
-    """A width x 1 corridor; cells are given by their x coordinate (cell index == x)."""
+    """Return a width x 1 corridor; cells are given by their x coordinate (cell index == x)."""
     return GridGame(width=width, height=1, starts=tuple((x, 0) for x in starts),
                     goals=tuple((x, 0) for x in goals), **kwargs)
 

@@ -48,17 +48,17 @@ def test_chain_game_indices():
 
 
 def test_action_bounds_by_hand():
-    l = liapq()
+    agent = liapq()
     # unknown state: Pr = 1 everywhere: upper = Q*(s_j, .), lower = U_L
-    upper, lower = l.action_bounds(S3)
+    upper, lower = agent.action_bounds(S3)
     assert upper == pytest.approx([-0.04, -0.1084, -0.076, -0.076], abs=1e-12)
     assert lower == pytest.approx([-3.0] * 4, abs=1e-12)
-    assert not l.converged(S3)
+    assert not agent.converged(S3)
     # three E moves into the terminal state: observation 1 is new (Pr stays 1),
     # observations 2 and 3 repeat (0.9, then 0.81).
     # Q(S3, E, W) stays -0.04 (target -0.04, no max term), U = Q*(3, .) with H = [W, W, W].
-    drive(l, S3, 3)
-    upper, lower = l.action_bounds(S3)
+    drive(agent, S3, 3)
+    upper, lower = agent.action_bounds(S3)
     # upper(E) = 0.19 * -0.04 + 0.81 * -0.04 = -0.04; the others keep Pr = 1 -> Q*
     assert upper == pytest.approx([-0.04, -0.1084, -0.076, -0.076], abs=1e-12)
     # lower(E) = 0.19 * -0.04 + 0.81 * -3 = -0.0076 - 2.43 = -2.4376
@@ -70,53 +70,54 @@ def test_converged_boundary_by_hand():
     #   -0.04 - 2.96 Pr + 0.05 >= -0.04 - 0.05   <=>   Pr <= 0.1 / 2.96 = 0.033784
     # After k observations Pr = 0.9^(k-1): k = 33 -> 0.9^32 = 0.03434 (not converged),
     # k = 34 -> 0.9^33 = 0.03090 (converged).
-    l = liapq()
-    drive(l, S3, 33)
-    assert l.records[S3].new_successor_probability[E] == pytest.approx(0.9 ** 32, rel=1e-12)
-    assert not l.converged(S3)
-    assert not l.check_solved(S3)
-    assert l.solved == set()
-    drive(l, S3, 1)
-    assert l.converged(S3)
-    assert l.summary(S3).greedy_action == E
-    assert l.tr_successors(S3) == (TERMINAL,)
-    assert l.check_solved(S3)
-    assert l.solved == {S3}
-    assert l.is_solved(S3) and l.num_solved == 1
+    agent = liapq()
+    drive(agent, S3, 33)
+    assert agent.records[S3].new_successor_probability[E] == pytest.approx(0.9 ** 32, rel=1e-12)
+    assert not agent.converged(S3)
+    assert not agent.check_solved(S3)
+    assert agent.solved == set()
+    drive(agent, S3, 1)
+    assert agent.converged(S3)
+    assert agent.summary(S3).greedy_action == E
+    assert agent.tr_successors(S3) == (TERMINAL,)
+    assert agent.check_solved(S3)
+    assert agent.solved == {S3}
+    assert agent.is_solved(S3) and agent.num_solved == 1
 
 
 def test_epsilon_moves_the_boundary():
     # eps = 0.2: Pr <= 0.2 / 2.96 = 0.06757 -> k - 1 >= 26 (0.9^26 = 0.0646, 0.9^25 = 0.0718)
-    l = liapq(epsilon=0.2)
-    drive(l, S3, 26)
-    assert not l.converged(S3)
-    drive(l, S3, 1)
-    assert l.converged(S3)
+    agent = liapq(epsilon=0.2)
+    drive(agent, S3, 26)
+    assert not agent.converged(S3)
+    drive(agent, S3, 1)
+    assert agent.converged(S3)
 
 
 def test_terminal_state_is_solved_without_labeling():
-    l = liapq()
-    assert l.is_solved(TERMINAL)
-    assert TERMINAL not in l.solved
-    assert l.check_solved(TERMINAL)
-    assert l.solved == set()
+    agent = liapq()
+    assert agent.is_solved(TERMINAL)
+    assert TERMINAL not in agent.solved
+    assert agent.check_solved(TERMINAL)
+    assert agent.solved == set()
 
 
 def test_a_state_with_an_unconverged_tr_successor_is_not_solved():
-    l = liapq()
-    drive(l, S3, 5)         # S3 is far from converged (Pr = 0.9^4)
-    drive(l, S2, 40)        # S2 is converged, its only Tr-successor is S3
-    assert l.converged(S2) and not l.converged(S3)
-    assert l.tr_successors(S2) == (S3,)
-    assert not l.check_solved(S2)
-    assert l.solved == set()
-    drive(l, S3, 40)
-    assert l.check_solved(S2)
-    assert l.solved == {S2, S3}
+    agent = liapq()
+    drive(agent, S3, 5)         # S3 is far from converged (Pr = 0.9^4)
+    drive(agent, S2, 40)        # S2 is converged, its only Tr-successor is S3
+    assert agent.converged(S2) and not agent.converged(S3)
+    assert agent.tr_successors(S2) == (S3,)
+    assert not agent.check_solved(S2)
+    assert agent.solved == set()
+    drive(agent, S3, 40)
+    assert agent.check_solved(S2)
+    assert agent.solved == {S2, S3}
 
 
 def record_examined(monkeypatch, learner) -> list[int]:
-    """Record the states whose Definition-1 data are looked at (in order, without repeats).
+    """
+    Record the states whose Definition-1 data are looked at (in order, without repeats).
 
     Wraps ``summary``, ``converged`` and ``tr_successors`` on the instance, whichever of
     them the implementation calls.
@@ -166,16 +167,16 @@ def fake_graph(monkeypatch, learner, graph, converged) -> list[int]:
 
 def test_check_solved_stops_at_the_first_unconverged_state(monkeypatch):
     # chain s1 -> s2 -> s3 with s2 unconverged: nothing is labeled, s3 is never examined.
-    l = liapq()
-    drive(l, S3, 40)
-    drive(l, S2, 5)
-    drive(l, S1, 40)
-    assert l.converged(S1) and not l.converged(S2) and l.converged(S3)
-    assert l.tr_successors(S1) == (S2,) and l.tr_successors(S2) == (S3,)
-    examined = record_examined(monkeypatch, l)
-    assert not l.check_solved(S1)
+    agent = liapq()
+    drive(agent, S3, 40)
+    drive(agent, S2, 5)
+    drive(agent, S1, 40)
+    assert agent.converged(S1) and not agent.converged(S2) and agent.converged(S3)
+    assert agent.tr_successors(S1) == (S2,) and agent.tr_successors(S2) == (S3,)
+    examined = record_examined(monkeypatch, agent)
+    assert not agent.check_solved(S1)
     assert examined == [S1, S2]
-    assert l.solved == set()
+    assert agent.solved == set()
 
 
 def test_check_solved_on_an_abstract_graph(monkeypatch):
@@ -183,60 +184,60 @@ def test_check_solved_on_an_abstract_graph(monkeypatch):
     # 10 -> {11, 12}, 11 -> {10} (a cycle), 12 -> {13}, 13 -> {} ; all converged: all labeled,
     # each examined once. Then with 12 unconverged nothing is labeled and the search stops
     # the moment 12 is examined.
-    l = liapq()
+    agent = liapq()
     graph = {10: (11, 12), 11: (10,), 12: (13,), 13: ()}
     converged = {10: True, 11: True, 12: True, 13: True}
-    calls = fake_graph(monkeypatch, l, graph, converged)
-    assert l.check_solved(10)
-    assert l.solved == {10, 11, 12, 13}
+    calls = fake_graph(monkeypatch, agent, graph, converged)
+    assert agent.check_solved(10)
+    assert agent.solved == {10, 11, 12, 13}
     assert sorted(calls) == [10, 11, 12, 13]
 
-    l.solved.clear()
+    agent.solved.clear()
     calls.clear()
     converged[12] = False
-    assert not l.check_solved(10)
-    assert l.solved == set()
+    assert not agent.check_solved(10)
+    assert agent.solved == set()
     assert calls[-1] == 12 and 13 not in calls
 
     # already solved states are not searched again
-    l.solved.add(12)
+    agent.solved.add(12)
     calls.clear()
-    assert l.check_solved(10)
-    assert l.solved == {10, 11, 12}
+    assert agent.check_solved(10)
+    assert agent.solved == {10, 11, 12}
     assert sorted(calls) == [10, 11]
 
 
 def test_end_trial_labels_in_reverse_order_and_stops_at_the_first_failure(monkeypatch):
     # Trial s1 -> s2 -> s3 -> terminal with s2 unconverged: in reverse order the terminal
     # state is skipped, s3 is labeled, s2 fails and CheckSolved is never called on s1.
-    l = liapq()
-    drive(l, S3, 40)
-    drive(l, S2, 5)
-    drive(l, S1, 40)
-    l.stats.trial_states = [S1, S2, S3, TERMINAL]
+    agent = liapq()
+    drive(agent, S3, 40)
+    drive(agent, S2, 5)
+    drive(agent, S1, 40)
+    agent.stats.trial_states = [S1, S2, S3, TERMINAL]
     checked = []
-    original = l.check_solved
+    original = agent.check_solved
 
     def recording(state):
         checked.append(state)
         return original(state)
 
-    monkeypatch.setattr(l, "check_solved", recording)
-    report = l.end_trial(7)
+    monkeypatch.setattr(agent, "check_solved", recording)
+    report = agent.end_trial(7)
     assert checked == [S3, S2]
-    assert l.solved == {S3}
+    assert agent.solved == {S3}
     assert report.trial == 7 and report.solved_states == 1 and not report.start_state_solved
 
 
 def test_end_trial_labels_the_start_state():
-    l = liapq()
-    drive(l, S3, 40)
-    drive(l, S2, 40)
-    drive(l, S1, 40)
-    l.stats.trial_states = [S1, S2, S3, TERMINAL]
-    report = l.end_trial(1)
-    assert l.solved == {S1, S2, S3}
-    assert l.start_state_solved and report.start_state_solved
+    agent = liapq()
+    drive(agent, S3, 40)
+    drive(agent, S2, 40)
+    drive(agent, S1, 40)
+    agent.stats.trial_states = [S1, S2, S3, TERMINAL]
+    report = agent.end_trial(1)
+    assert agent.solved == {S1, S2, S3}
+    assert agent.start_state_solved and report.start_state_solved
     assert report.proposal == NO_STATE
     assert report.known_states == 3
 
@@ -246,92 +247,92 @@ def test_tr_excludes_successors_seen_only_with_unlikely_opponent_actions():
     # E moves with robot 1 playing W reached the terminal state. H(s3) = [N, W x 9]:
     # Pi(N) = 0.1 < delta = 0.15, so Tr(s3, E, s3) = 0 and only the terminal state counts.
     game = chain_game(p=0.9)
-    l = liapq(game=game)
-    l.observe(S3, E + 4 * N, -0.04, S3)
-    drive(l, S3, 9)
-    assert l.records[S3].transitions[E] == {S3: {N}, TERMINAL: {W}}
-    assert l.greedy_action(S3) == E
-    assert l.tr_successors(S3) == (TERMINAL,)
+    agent = liapq(game=game)
+    agent.observe(S3, E + 4 * N, -0.04, S3)
+    drive(agent, S3, 9)
+    assert agent.records[S3].transitions[E] == {S3: {N}, TERMINAL: {W}}
+    assert agent.greedy_action(S3) == E
+    assert agent.tr_successors(S3) == (TERMINAL,)
     # two more N among the last ten: H = [W x 8, N, N], Pi(N) = 0.2 >= delta
-    l.observe(S3, E + 4 * N, -0.04, S3)
-    l.observe(S3, E + 4 * N, -0.04, S3)
-    assert list(l.records[S3].history.window).count(N) == 2
-    assert set(l.tr_successors(S3)) == {S3, TERMINAL}
+    agent.observe(S3, E + 4 * N, -0.04, S3)
+    agent.observe(S3, E + 4 * N, -0.04, S3)
+    assert list(agent.records[S3].history.window).count(N) == 2
+    assert set(agent.tr_successors(S3)) == {S3, TERMINAL}
 
 
 def test_tr_threshold_is_inclusive():
     # memory 20: H = [W x 18, N, N] gives Pi(N) = 2/20 = 0.1 < delta (excluded); one more N
     # evicts a W: [W x 17, N, N, N], Pi(N) = 3/20 = 0.15 = delta (included: "at least").
     game = chain_game(p=0.9)
-    l = liapq(game=game, memory=20, sample_size=5)
-    drive(l, S3, 18)
-    l.observe(S3, E + 4 * N, -0.04, S3)
-    l.observe(S3, E + 4 * N, -0.04, S3)
-    assert list(l.records[S3].history.window).count(N) == 2
-    assert l.tr_successors(S3) == (TERMINAL,)
-    l.observe(S3, E + 4 * N, -0.04, S3)
-    assert len(l.records[S3].history) == 20
-    assert list(l.records[S3].history.window).count(N) == 3
-    assert l.tr_successors(S3) == (TERMINAL, S3)
+    agent = liapq(game=game, memory=20, sample_size=5)
+    drive(agent, S3, 18)
+    agent.observe(S3, E + 4 * N, -0.04, S3)
+    agent.observe(S3, E + 4 * N, -0.04, S3)
+    assert list(agent.records[S3].history.window).count(N) == 2
+    assert agent.tr_successors(S3) == (TERMINAL,)
+    agent.observe(S3, E + 4 * N, -0.04, S3)
+    assert len(agent.records[S3].history) == 20
+    assert list(agent.records[S3].history.window).count(N) == 3
+    assert agent.tr_successors(S3) == (TERMINAL, S3)
 
 
 def test_tr_uses_the_greedy_action_only():
     # Successors seen after other own actions do not count.
-    l = liapq()
-    drive(l, S3, 40)
-    l.observe(S3, N + 4 * W, -0.04, S3)          # robot 0 bumps the north wall
-    assert l.greedy_action(S3) == E
-    assert l.tr_successors(S3) == (TERMINAL,)
+    agent = liapq()
+    drive(agent, S3, 40)
+    agent.observe(S3, N + 4 * W, -0.04, S3)          # robot 0 bumps the north wall
+    assert agent.greedy_action(S3) == E
+    assert agent.tr_successors(S3) == (TERMINAL,)
 
 
 def test_labels_are_permanent():
     game = chain_game(p=0.9)
-    l = liapq(game=game)
-    drive(l, S3, 40)
-    assert l.check_solved(S3) and l.solved == {S3}
+    agent = liapq(game=game)
+    drive(agent, S3, 40)
+    assert agent.check_solved(S3) and agent.solved == {S3}
     # a new successor after labeling: Pr(E) jumps up, S3 is no longer converged...
-    l.observe(S3, EW, -0.04, S3)
-    l.observe(S3, EW, -0.3, S2)
-    assert not l.converged(S3)
+    agent.observe(S3, EW, -0.04, S3)
+    agent.observe(S3, EW, -0.3, S2)
+    assert not agent.converged(S3)
     # ... but it stays solved
-    assert l.is_solved(S3)
-    assert l.check_solved(S3)
-    assert l.solved == {S3}
-    l.stats.trial_states = [S3, S2, S3]
-    l.end_trial(2)
-    assert S3 in l.solved
+    assert agent.is_solved(S3)
+    assert agent.check_solved(S3)
+    assert agent.solved == {S3}
+    agent.stats.trial_states = [S3, S2, S3]
+    agent.end_trial(2)
+    assert S3 in agent.solved
 
 
 def test_propose_start_state_prefers_the_least_updated_reachable_state():
     # s1 (40 updates) -> s2 (5 updates) -> s3 (no record): s3 reachable through Tr, 0 updates.
-    l = liapq()
-    drive(l, S2, 5)
-    drive(l, S1, 40)
-    assert l.reachable_states() == [S1, S2, S3]
-    assert l.propose_start_state() == (S3, 0)
-    drive(l, S3, 40)
-    l.check_solved(S3)
+    agent = liapq()
+    drive(agent, S2, 5)
+    drive(agent, S1, 40)
+    assert agent.reachable_states() == [S1, S2, S3]
+    assert agent.propose_start_state() == (S3, 0)
+    drive(agent, S3, 40)
+    agent.check_solved(S3)
     # s3 solved: the least-updated unsolved reachable state is s2
-    assert l.propose_start_state() == (S2, 5)
-    assert S3 in l.reachable_states()
+    assert agent.propose_start_state() == (S2, 5)
+    assert S3 in agent.reachable_states()
 
 
 def test_summary_cache_is_invalidated_by_a_new_observation():
-    l = liapq()
-    drive(l, S3, 33)
-    first = l.summary(S3)
-    assert l.summary(S3) is first and not first.converged
-    drive(l, S3, 1)
-    assert l.summary(S3).converged
+    agent = liapq()
+    drive(agent, S3, 33)
+    first = agent.summary(S3)
+    assert agent.summary(S3) is first and not first.converged
+    drive(agent, S3, 1)
+    assert agent.summary(S3).converged
 
 
 def test_unlabeled_learners_never_label():
     game = chain_game()
-    l = make_learner(game, LearnerConfig(robot_index=0, algorithm="iapq"))
+    agent = make_learner(game, LearnerConfig(robot_index=0, algorithm="iapq"))
     for _ in range(50):
-        l.observe(S3, EW, -0.04, TERMINAL)
-    l.stats.trial_states = [S3, TERMINAL]
-    report = l.end_trial(1)
+        agent.observe(S3, EW, -0.04, TERMINAL)
+    agent.stats.trial_states = [S3, TERMINAL]
+    report = agent.end_trial(1)
     assert not report.start_state_solved and report.solved_states == 0
     assert report.proposal == NO_STATE
-    assert not l.is_solved(S3) and l.is_solved(TERMINAL)
+    assert not agent.is_solved(S3) and agent.is_solved(TERMINAL)

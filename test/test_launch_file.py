@@ -1,4 +1,5 @@
-"""launch/two_robots.launch.py, as far as this environment allows (no `launch` package).
+"""
+launch/two_robots.launch.py, as far as this environment allows (no `launch` package).
 
 The launch description is built with stand-ins for `launch`, `launch_ros` and
 `ament_index_python` that record what it asks for: the nodes, their executables,

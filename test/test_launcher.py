@@ -1,4 +1,5 @@
-"""Tests for :mod:`liapq_ros.launcher` with small Python child scripts.
+"""
+Tests for :mod:`liapq_ros.launcher` with small Python child scripts.
 
 No ROS is needed: the children are plain ``python -c`` / script processes
 that print, sleep, exit with chosen codes, ignore signals or spawn
@@ -24,13 +25,15 @@ import pytest
 from liapq_ros import launcher
 from liapq_ros.launcher import run_graph
 
+pytestmark = pytest.mark.ros
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
 
 
 # -- helpers -------------------------------------------------------------------
 def pid_gone(pid: int) -> bool:
-    """True if ``pid`` no longer runs (absent, or a zombie nobody reaped)."""
+    """Tell whether ``pid`` no longer runs (absent, or a zombie nobody reaped)."""
     try:
         stat = Path(f'/proc/{pid}/stat').read_text()
     except (FileNotFoundError, ProcessLookupError):
@@ -60,7 +63,8 @@ def kill_leftovers(pids) -> None:
 
 
 def write_script(tmp_path: Path, name: str, body: str) -> list[str]:
-    """Write a child script and return its argv (run with this interpreter).
+    """
+    Write a child script and return its argv (run with this interpreter).
 
     Every script gets ``PIDDIR`` (the tmp dir) and a ``record(tag, pid)``
     helper that atomically writes ``<tag>.pid`` once the script is ready.
@@ -95,7 +99,8 @@ def read_pids(tmp_path: Path, tags, timeout: float = 10.0) -> dict[str, int]:
 
 
 def run_captured(commands, wait_for='coordinator', timeout=20.0, **kw):
-    """Run :func:`run_graph` in-process; return ``(rc, stdout, stderr)``.
+    """
+    Run :func:`run_graph` in-process; return ``(rc, stdout, stderr)``.
 
     ``settle`` defaults to 0.3 s here to keep the tests fast.
     """
@@ -113,7 +118,7 @@ time.sleep(60)
 
 
 def sleeper(tmp_path, name):
-    """A child that records its pid and sleeps (dies on SIGINT)."""
+    """Return a child that records its pid and sleeps (dies on SIGINT)."""
     return write_script(tmp_path, name, f'NAME = {name!r}\n' + SLEEPER)
 
 
@@ -192,9 +197,12 @@ def test_early_clean_exit_of_other_node_is_tolerated(tmp_path):
 
 
 def test_settle_lets_others_finish_and_reports_their_failure(tmp_path):
-    """After the coordinator exits 0, a node that then exits non-zero by
-    itself within ``settle`` turns the result into its code; one that exits
-    0 keeps it 0."""
+    """
+    Let the others finish for ``settle`` after the coordinator exits 0.
+
+    A node that then exits non-zero by itself within ``settle`` turns the result into
+    its code; one that exits 0 keeps it 0.
+    """
     coord = write_script(tmp_path, 'coord', 'time.sleep(0.3)\n')
     late_fail = write_script(tmp_path, 'late_fail', 'time.sleep(0.6)\n'
                              'sys.exit(4)\n')
@@ -295,7 +303,8 @@ time.sleep(60)
 
 
 def start_launcher(tmp_path, wait_for='coordinator', timeout=None):
-    """Start ``python -m liapq_ros.launcher`` with a zoo of children.
+    """
+    Start ``python -m liapq_ros.launcher`` with a zoo of children.
 
     Children: a plain sleeper (dies on SIGINT), one ignoring SIGINT (needs
     SIGTERM), one ignoring SIGINT and SIGTERM (needs SIGKILL), and one whose
@@ -337,8 +346,11 @@ def start_launcher(tmp_path, wait_for='coordinator', timeout=None):
     (signal.SIGTERM, launcher.EXIT_SIGTERM),
 ])
 def test_signal_to_launcher_stops_all_children(tmp_path, sig, expected):
-    """SIGINT/SIGTERM to the launcher: every child and grandchild is gone
-    within 5 s and the launcher exits 130/143."""
+    """
+    Stop every child and grandchild within 5 s on SIGINT/SIGTERM to the launcher.
+
+    The launcher exits 130/143.
+    """
     proc, pids = start_launcher(tmp_path)
     try:
         t0 = time.monotonic()

@@ -123,14 +123,14 @@ def test_split_action_and_own_cell_three_robots():
 def test_iapq_initial_q_is_the_relaxation_broadcast_over_the_others_actions():
     game = corridor_game()
     for robot in (0, 1):
-        l = learner("iapq", robot=robot)
+        agent = learner("iapq", robot=robot)
         qstar = solve_relaxation(game, robot)
         for s in range(game.num_joint_states):
-            q = l.q_values(s)
+            q = agent.q_values(s)
             assert q.shape == (4, 4)
             own = game.robot_cells(s)[robot]
             assert np.array_equal(q, np.repeat(qstar[own][:, None], 4, axis=1))
-            assert np.allclose(l.expected_utilities(s), qstar[own], atol=1e-15)
+            assert np.allclose(agent.expected_utilities(s), qstar[own], atol=1e-15)
     l0 = learner("iapq")
     assert np.allclose(l0.q_values(state(0, 2)), QSTAR_ROBOT0[0][:, None], atol=1e-12)
     assert l0.greedy_action(state(0, 2)) == E
@@ -153,106 +153,106 @@ def test_first_update_by_hand_uses_alpha0():
     # s' unknown: U(s', .) = Q*(1, .), max = Q*(1, E) = -0.04.
     # target = -0.3 + 0.9 * -0.04 = -0.336; alpha = 0.5 * 2 / (2 + 0) = 0.5
     # Q(s, E, W) = 0.5 * Q*(0, E) + 0.5 * target = 0.5 * -0.076 + 0.5 * -0.336 = -0.206
-    l = learner("iapq")
+    agent = learner("iapq")
     s, s_next = state(0, 2), state(1, 2)
-    l.observe(s, joint(E, W), -0.3, s_next)
-    q = l.q_values(s)
+    agent.observe(s, joint(E, W), -0.3, s_next)
+    q = agent.q_values(s)
     assert q[E, W] == pytest.approx(-0.206, abs=1e-12)
     # every other entry keeps its initial value
     expected = np.repeat(QSTAR_ROBOT0[0][:, None], 4, axis=1)
     expected[E, W] = q[E, W]
     assert np.allclose(q, expected, atol=1e-12)
-    record = l.records[s]
+    record = agent.records[s]
     assert record.updates[E, W] == 1 and record.updates.sum() == 1 and record.total_updates == 1
     assert list(record.history.window) == [W]
-    assert l.stats.iterations == 1
-    assert l.state_updates(s) == 1 and l.state_updates(s_next) == 0
+    assert agent.stats.iterations == 1
+    assert agent.state_updates(s) == 1 and agent.state_updates(s_next) == 0
 
 
 def test_second_update_uses_the_decayed_rate():
     # alpha = 0.5 * 2 / (2 + 1) = 1/3; the target is again -0.336 (s' still unknown):
     # Q = (2/3) * -0.206 + (1/3) * -0.336 = -0.137333... - 0.112 = -0.2493333...
-    l = learner("iapq")
+    agent = learner("iapq")
     s, s_next = state(0, 2), state(1, 2)
-    l.observe(s, joint(E, W), -0.3, s_next)
-    l.observe(s, joint(E, W), -0.3, s_next)
-    assert l.q_values(s)[E, W] == pytest.approx((2 / 3) * -0.206 + (1 / 3) * -0.336, abs=1e-12)
-    assert l.q_values(s)[E, W] == pytest.approx(-0.24933333333, abs=1e-10)
+    agent.observe(s, joint(E, W), -0.3, s_next)
+    agent.observe(s, joint(E, W), -0.3, s_next)
+    assert agent.q_values(s)[E, W] == pytest.approx((2 / 3) * -0.206 + (1 / 3) * -0.336, abs=1e-12)
+    assert agent.q_values(s)[E, W] == pytest.approx(-0.24933333333, abs=1e-10)
     # a different entry of the same state starts again at alpha0:
     # Q(s, E, E) = 0.5 * -0.076 + 0.5 * (-0.3 + 0.9 * -0.04) = -0.206
-    l.observe(s, joint(E, E), -0.3, s_next)
-    assert l.q_values(s)[E, E] == pytest.approx(-0.206, abs=1e-12)
+    agent.observe(s, joint(E, E), -0.3, s_next)
+    assert agent.q_values(s)[E, E] == pytest.approx(-0.206, abs=1e-12)
     # third update of (E, W): alpha = 0.5 * 2 / 4 = 0.25
-    before = l.q_values(s)[E, W]
-    l.observe(s, joint(E, W), -0.3, s_next)
-    assert l.q_values(s)[E, W] == pytest.approx(0.75 * before + 0.25 * -0.336, abs=1e-12)
-    assert l.records[s].updates[E, W] == 3
+    before = agent.q_values(s)[E, W]
+    agent.observe(s, joint(E, W), -0.3, s_next)
+    assert agent.q_values(s)[E, W] == pytest.approx(0.75 * before + 0.25 * -0.336, abs=1e-12)
+    assert agent.records[s].updates[E, W] == 3
 
 
 def test_apq_update_by_hand():
     # APQ: Q = 0 everywhere, so target = -0.3 + 0.9 * 0 and Q = 0.5 * 0 + 0.5 * -0.3 = -0.15
-    l = learner("apq")
-    l.observe(state(0, 2), joint(E, W), -0.3, state(1, 2))
-    assert l.q_values(state(0, 2))[E, W] == pytest.approx(-0.15, abs=1e-15)
+    agent = learner("apq")
+    agent.observe(state(0, 2), joint(E, W), -0.3, state(1, 2))
+    assert agent.q_values(state(0, 2))[E, W] == pytest.approx(-0.15, abs=1e-15)
 
 
 def test_terminal_successor_has_no_max_term():
-    l = learner("iapq")
+    agent = learner("iapq")
     t = corridor_game().terminal_state
     assert t == state(2, 0)
     # Give the terminal state a record whose utilities are all -0.5 (learning there with
     # r = -1 and s' = t: target = -1, Q = 0.5 * 0 + 0.5 * -1 = -0.5 for (a, W), a = E..S).
     for a in range(4):
-        l.observe(t, joint(a, W), -1.0, t)
-    assert np.allclose(l.expected_utilities(t), -0.5)
+        agent.observe(t, joint(a, W), -1.0, t)
+    assert np.allclose(agent.expected_utilities(t), -0.5)
     # s = (1, 0), (E, W) -> t with r = -0.3: target = r only, Q = 0.5 * -0.04 + 0.5 * -0.3 = -0.17
-    l.observe(state(1, 0), joint(E, W), -0.3, t)
-    assert l.q_values(state(1, 0))[E, W] == pytest.approx(-0.17, abs=1e-12)
+    agent.observe(state(1, 0), joint(E, W), -0.3, t)
+    assert agent.q_values(state(1, 0))[E, W] == pytest.approx(-0.17, abs=1e-12)
 
 
 def test_successor_utilities_use_the_whole_window_distribution():
-    l = learner("iapq")
+    agent = learner("iapq")
     s, t = state(0, 2), state(2, 0)
     # Q(s, E, W) = 0.5 * -0.076 + 0.5 * 0 = -0.038 (reward 0 into the terminal state)
-    l.observe(s, joint(E, W), 0.0, t)
-    assert l.q_values(s)[E, W] == pytest.approx(-0.038, abs=1e-15)
+    agent.observe(s, joint(E, W), 0.0, t)
+    assert agent.q_values(s)[E, W] == pytest.approx(-0.038, abs=1e-15)
     # H(s) = [W]: U(s, .) = Q(s, ., W) = [-0.038, -0.1084, -0.1084, -0.1084], max -0.038.
     # (With the uniform distribution U(s, E) would be (3 * -0.076 - 0.038) / 4 = -0.0665.)
-    assert np.allclose(l.expected_utilities(s), [-0.038, -0.1084, -0.1084, -0.1084], atol=1e-12)
+    assert np.allclose(agent.expected_utilities(s), [-0.038, -0.1084, -0.1084, -0.1084], atol=1e-12)
     # Update in s2 = (1, 2) with (W, N) -> s: Q(s2, W, N) starts at Q*(1, W) = -0.1084;
     # target = -0.04 + 0.9 * -0.038 = -0.0742; Q = 0.5 * -0.1084 + 0.5 * -0.0742 = -0.0913
     s2 = state(1, 2)
-    l.observe(s2, joint(W, N), -0.04, s)
-    assert l.q_values(s2)[W, N] == pytest.approx(-0.0913, abs=1e-12)
+    agent.observe(s2, joint(W, N), -0.04, s)
+    assert agent.q_values(s2)[W, N] == pytest.approx(-0.0913, abs=1e-12)
 
 
 def test_update_in_a_self_loop():
     # s' = s (a wall bump of robot 0 would do it): the target uses s's own record.
     # Q(s, E, W): -0.076 -> target = -0.04 + 0.9 * max U(s), U(s) = Q(s, ., W) = Q*(0, .)
     #   -> max -0.076, target = -0.1084; Q = 0.5 * -0.076 + 0.5 * -0.1084 = -0.0922
-    l = learner("iapq")
+    agent = learner("iapq")
     s = state(0, 2)
-    l.observe(s, joint(E, W), -0.04, s)
-    assert l.q_values(s)[E, W] == pytest.approx(-0.0922, abs=1e-12)
+    agent.observe(s, joint(E, W), -0.04, s)
+    assert agent.q_values(s)[E, W] == pytest.approx(-0.0922, abs=1e-12)
 
 
 def test_robot_one_updates_its_own_entry():
     # Robot 1 (goal cell 0) in s = (0, 2) plays W, robot 0 plays E: a_1 = W, a_-1 = E = 0.
     # Q*_1(2, W) = -0.076 (mirror of Q*_0(0, E)); s' = (0, 1): max Q*_1(1, .) = -0.04.
     # target = -0.3 - 0.036 = -0.336; Q = 0.5 * -0.076 + 0.5 * -0.336 = -0.206
-    l = learner("iapq", robot=1)
+    agent = learner("iapq", robot=1)
     s = state(0, 2)
-    l.observe(s, joint(E, W), -0.3, state(0, 1))
-    assert l.q_values(s)[W, E] == pytest.approx(-0.206, abs=1e-12)
-    assert list(l.records[s].history.window) == [E]
+    agent.observe(s, joint(E, W), -0.3, state(0, 1))
+    assert agent.q_values(s)[W, E] == pytest.approx(-0.206, abs=1e-12)
+    assert list(agent.records[s].history.window) == [E]
 
 
 def test_history_window_in_a_state_is_bounded_by_memory():
-    l = learner("iapq", memory=3, sample_size=2)
+    agent = learner("iapq", memory=3, sample_size=2)
     s = state(0, 2)
     for other in (N, S, E, W):
-        l.observe(s, joint(E, other), -0.04, state(1, 2))
-    assert list(l.records[s].history.window) == [S, E, W]
+        agent.observe(s, joint(E, other), -0.04, state(1, 2))
+    assert list(agent.records[s].history.window) == [S, E, W]
 
 
 # --------------------------------------------------------------------------------------
@@ -261,20 +261,20 @@ def test_history_window_in_a_state_is_bounded_by_memory():
 def test_new_successor_probability_sequence():
     # mu = 0.1. Start 1; new s' -> 0.9 * 1 + 0.1 = 1; repeat -> 0.9; repeat -> 0.81;
     # new -> 0.9 * 0.81 + 0.1 = 0.829; repeat (with another a_-j, same s') -> 0.7461
-    l = learner("liapq", smoothing=0.1)
+    agent = learner("liapq", smoothing=0.1)
     s = state(0, 2)
     a, b = state(1, 2), state(0, 1)
-    l.observe(s, joint(E, W), -0.04, a)
-    record = l.records[s]
+    agent.observe(s, joint(E, W), -0.04, a)
+    record = agent.records[s]
     pr = record.new_successor_probability
     assert pr.tolist() == [1.0, 1.0, 1.0, 1.0]
-    l.observe(s, joint(E, W), -0.04, a)
+    agent.observe(s, joint(E, W), -0.04, a)
     assert pr[E] == pytest.approx(0.9, abs=1e-15)
-    l.observe(s, joint(E, W), -0.04, a)
+    agent.observe(s, joint(E, W), -0.04, a)
     assert pr[E] == pytest.approx(0.81, abs=1e-15)
-    l.observe(s, joint(E, W), -0.04, b)
+    agent.observe(s, joint(E, W), -0.04, b)
     assert pr[E] == pytest.approx(0.829, abs=1e-15)
-    l.observe(s, joint(E, N), -0.04, b)
+    agent.observe(s, joint(E, N), -0.04, b)
     assert pr[E] == pytest.approx(0.7461, abs=1e-15)
     assert pr[[W, N, S]].tolist() == [1.0, 1.0, 1.0]          # other own actions untouched
     # the successors seen, with the others' actions seen with each
@@ -284,11 +284,11 @@ def test_new_successor_probability_sequence():
 
 def test_new_successor_probability_with_another_smoothing():
     # mu = 0.5: 1 -> (new) 1 -> (repeat) 0.5 -> (repeat) 0.25 -> (new) 0.625
-    l = learner("iapq", smoothing=0.5)
+    agent = learner("iapq", smoothing=0.5)
     s, a, b = state(0, 2), state(1, 2), state(0, 1)
     for nxt in (a, a, a, b):
-        l.observe(s, joint(N, W), -0.04, nxt)
-    assert l.records[s].new_successor_probability[N] == pytest.approx(0.625, abs=1e-15)
+        agent.observe(s, joint(N, W), -0.04, nxt)
+    assert agent.records[s].new_successor_probability[N] == pytest.approx(0.625, abs=1e-15)
 
 
 # --------------------------------------------------------------------------------------
@@ -298,8 +298,8 @@ def test_act_is_reproducible_and_seeded_per_robot():
     game = GridGame(3, 3, ((0, 0), (2, 2)), ((2, 2), (0, 0)), success_probability=0.8)
 
     def actions(robot, seed):
-        l = learner("iapq", robot=robot, game=game, seed=seed, exploration=0.5)
-        return [l.act(s) for s in range(game.num_joint_states) for _ in range(3)]
+        agent = learner("iapq", robot=robot, game=game, seed=seed, exploration=0.5)
+        return [agent.act(s) for s in range(game.num_joint_states) for _ in range(3)]
 
     assert actions(0, 1) == actions(0, 1)
     assert actions(0, 1) != actions(0, 2)
@@ -309,32 +309,32 @@ def test_act_is_reproducible_and_seeded_per_robot():
 def test_act_without_exploration_is_the_relaxation_greedy_action():
     # Before any update the best response is Q*'s greedy action (ties broken at random).
     game = GridGame(3, 3, ((0, 0), (2, 2)), ((2, 2), (0, 0)), success_probability=0.8)
-    l = learner("iapq", game=game, exploration=0.0)
+    agent = learner("iapq", game=game, exploration=0.0)
     qstar = solve_relaxation(game, 0)
     for s in range(game.num_joint_states):
         own = game.robot_cells(s)[0]
-        a = l.act(s)
+        a = agent.act(s)
         assert qstar[own, a] >= qstar[own].max() - 1e-12
 
 
 def test_policy_table_covers_the_learned_states():
-    l = learner("iapq")
-    l.observe(state(0, 2), joint(E, W), -0.04, state(1, 2))
-    l.observe(state(1, 2), joint(E, W), -0.04, state(1, 1))
-    table = l.policy_table()
+    agent = learner("iapq")
+    agent.observe(state(0, 2), joint(E, W), -0.04, state(1, 2))
+    agent.observe(state(1, 2), joint(E, W), -0.04, state(1, 1))
+    table = agent.policy_table()
     assert set(table) == {state(0, 2), state(1, 2)}
     assert table[state(0, 2)] == E
 
 
 def _trained(game, seed=0, **kwargs):
-    l = learner("iapq", game=game, seed=seed, **kwargs)
+    agent = learner("iapq", game=game, seed=seed, **kwargs)
     rng = np.random.default_rng(seed + 100)
     states = [int(s) for s in np.flatnonzero(game.valid_state_mask)[:6]]
     for _ in range(300):
         s = states[int(rng.integers(len(states)))]
         nxt = states[int(rng.integers(len(states)))]
-        l.observe(s, int(rng.integers(game.num_joint_actions)), float(rng.choice([-0.04, -0.3])), nxt)
-    return l, states
+        agent.observe(s, int(rng.integers(game.num_joint_actions)), float(rng.choice([-0.04, -0.3])), nxt)
+    return agent, states
 
 
 def test_act_is_the_adaptive_play_strategy_draw_for_draw():
@@ -342,10 +342,10 @@ def test_act_is_the_adaptive_play_strategy_draw_for_draw():
     # the same generator draws, for known states (windows longer and shorter than
     # sample_size) and unknown ones.
     game = GridGame(3, 3, ((0, 0), (2, 2)), ((2, 2), (0, 0)), success_probability=0.8)
-    l, states = _trained(game, exploration=0.3, memory=6, sample_size=3)
+    trained, states = _trained(game, exploration=0.3, memory=6, sample_size=3)
     short = learner("iapq", game=game, exploration=0.3, memory=6, sample_size=3)
     short.observe(states[0], 5, -0.04, states[1])          # a window of 1 < sample_size
-    for agent in (l, short):
+    for agent in (trained, short):
         for s in list(range(game.num_joint_states)) * 3:
             twin = np.random.default_rng()
             twin.bit_generator.state = agent.rng.bit_generator.state

@@ -4,17 +4,18 @@ from __future__ import annotations
 
 import time
 
-from rosgraph_util import require_rclpy, ros_env
+import pytest
+
+pytestmark = pytest.mark.ros
 
 
-def test_a_background_node_receives_while_the_caller_waits_and_closes_once(monkeypatch):
-    require_rclpy()
+def test_a_background_node_receives_while_the_caller_waits_and_closes_once(monkeypatch, ros_env):
     from std_msgs.msg import Int64
 
     from liapq_ros.nodes.common import PROTOCOL_QOS
     from liapq_ros.observer import BackgroundNode
 
-    env = ros_env()
+    env = ros_env
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     domain = int(env["ROS_DOMAIN_ID"])
     received: list[int] = []

@@ -16,7 +16,8 @@ R = -0.04
 
 
 def corridor_values(p: float, gamma: float, r: float, distances: int) -> list[float]:
-    """V_d of a cell at shortest-path distance d from the goal, by hand.
+    """
+    V_d of a cell at shortest-path distance d from the goal, by hand.
 
     On the goal V_0 = 0 (absorbing, reward 0). Elsewhere the best action moves one cell
     closer with probability p and stays with probability 1 - p:

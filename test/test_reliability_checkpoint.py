@@ -1,5 +1,7 @@
-"""Checkpoints of a learner: atomic (temporary file, fsync, os.replace), loaded without
-pickle, always the old or the new state however the writer dies.
+"""
+Checkpoints of a learner: always the old or the new state, however the writer dies.
+
+They are atomic (temporary file, fsync, os.replace) and loaded without pickle.
 
 The stress test SIGKILLs a process that does what a learner node does with its tables
 (restore its checkpoint at start, learn, save with ``save_learner``) at random moments
@@ -21,8 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rosgraph_util import CONFIG, REPO, ros_env
-from test_reliability_support import isolated_env, node_command, run_timed
+from rosgraph_util import CONFIG, REPO, node_command
 
 from liapq_ros.core.game import GridGame
 from liapq_ros.core.learner import LearnerConfig, make_learner
@@ -65,9 +66,10 @@ def _temporaries(path: Path) -> list[Path]:
     return list(path.parent.glob(f".{path.name}.*.tmp"))
 
 
-def test_sigkill_while_writing_leaves_the_old_or_the_new_checkpoint(tmp_path):
+@pytest.mark.ros
+def test_sigkill_while_writing_leaves_the_old_or_the_new_checkpoint(tmp_path, ros_env):
     path = tmp_path / "robot_0_tables.npz"
-    env = dict(ros_env(), PYTHONPATH=str(REPO))
+    env = dict(ros_env, PYTHONPATH=str(REPO))
     during_writes = attempts = 0
     last_generation = 0
     started = time.monotonic()
@@ -154,7 +156,8 @@ def test_a_restored_learner_is_the_saved_one(tmp_path):
     assert other.rng.bit_generator.state == learner.rng.bit_generator.state
 
 
-def test_a_learner_node_refuses_to_resume_from_a_damaged_checkpoint(tmp_path):
+@pytest.mark.ros
+def test_a_learner_node_refuses_to_resume_from_a_damaged_checkpoint(tmp_path, isolated_env, run_timed):
     out = tmp_path / "out"
     out.mkdir()
     (out / "robot_0_tables.npz").write_bytes(b"PK\x03\x04 not really a zip file")

@@ -1,5 +1,8 @@
-"""Bad configuration is refused: the affected node exits non-zero within 2 s, with one line
-naming the parameter (or file) and what is allowed, and nothing learns on it.
+"""
+Bad configuration is refused, and nothing learns on it.
+
+The affected node exits non-zero within 2 s, with one line naming the parameter (or
+file) and what is allowed.
 
 Every case starts real node processes (start-up alone, python + rclpy + the wheels'
 bootstrapper, takes 0.5-1.3 s here). The 2 s bound is the requirement.
@@ -12,19 +15,17 @@ import time
 
 import pytest
 
-from rosgraph_util import CONFIG, TINY_GAME, require_rclpy, set_args
-from test_reliability_support import isolated_env, node_command, probe_node, run_timed
+import rosgraph_util
+from rosgraph_util import CONFIG, TINY_GAME, node_command, set_args
+
+pytestmark = pytest.mark.ros
 
 BOUND_S = 2.0
 GAME = str(CONFIG / "default_game.yaml")
 
 
-def setup_module():
-    require_rclpy()
-
-
 def _tiny_file(tmp_path, name="tiny.yaml", **extra):
-    """The tiny game as a /** parameter file (plus ``extra`` values)."""
+    """Return the tiny game as a /** parameter file (plus ``extra`` values)."""
     import yaml
 
     from liapq_ros.core.parameters import parse_set_option
@@ -52,14 +53,18 @@ def assert_refused(result, elapsed, *names, code=2, only_line=True):
 
 LEARNER_0 = ("learner_node", "-r", "__ns:=/robot_0")
 
-_QUICK_ENV: dict = {}
 
-
-def quick_env() -> dict:
+@pytest.fixture(scope="module")
+def quick_env_of_module() -> dict:
     """One ROS domain for the nodes of this module that are refused before they meet anyone."""
-    if not _QUICK_ENV:
-        _QUICK_ENV.update(isolated_env())
-    return dict(_QUICK_ENV)
+    rosgraph_util.require_rclpy()
+    return rosgraph_util.isolated_env()
+
+
+@pytest.fixture
+def quick_env(quick_env_of_module) -> dict:
+    """Return a copy of :func:`quick_env_of_module` a test may change."""
+    return dict(quick_env_of_module)
 
 
 @pytest.mark.parametrize("case, ros_args, names", [
@@ -80,60 +85,58 @@ def quick_env() -> dict:
     ("checkpoint interval < 0", ["--params-file", GAME, "-p", "checkpoint_interval:=-1"], ["checkpoint_interval"]),
     ("resume not a bool", ["--params-file", GAME, "-p", "resume:=3"], ["resume", "true or false"]),
 ])
-def test_a_learner_refuses_bad_configuration(tmp_path, case, ros_args, names):
+def test_a_learner_refuses_bad_configuration(tmp_path, case, ros_args, names, run_timed, quick_env):
     bad = tmp_path / "bad.yaml"
     bad.write_text("/**:\n  ros__parameters:\n    width: [5,\n    height: 3\n")
     typo = tmp_path / "typo.yaml"
     typo.write_text("/robot_0/learner:\n  ros__parameters:\n    explorationn: 0.2\n")
     subst = {"BAD_YAML": str(bad), "TYPO_FILE": str(typo)}
     args = [subst.get(a, a) for a in ros_args]
-    result, elapsed = run_timed(node_command(*LEARNER_0, *args), quick_env())
+    result, elapsed = run_timed(node_command(*LEARNER_0, *args), quick_env)
     assert_refused(result, elapsed, *[subst.get(n, n) for n in names])
 
 
-def test_a_coordinator_that_cannot_write_its_results_refuses_before_any_trial(tmp_path):
+def test_a_coordinator_that_cannot_write_its_results_refuses_before_any_trial(tmp_path, run_timed, quick_env):
     # Not after an hour of training, at the halt: trials.csv is opened (streamed) at start.
     blocker = tmp_path / "a_file"
     blocker.write_text("")
     out = blocker / "results"
     result, elapsed = run_timed(node_command("coordinator_node", "--params-file", GAME, "-p", f"output_dir:={out}"),
-                                quick_env())
+                                quick_env)
     assert_refused(result, elapsed, "output_dir", str(out), "Not a directory")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]
 
 
 @pytest.mark.parametrize("module", ["world_node", "coordinator_node"])
-def test_world_and_coordinator_refuse_bad_configuration(module):
-    result, elapsed = run_timed(node_command(module, "--params-file", GAME, "-p", "discount:=1.0"), quick_env())
+def test_world_and_coordinator_refuse_bad_configuration(module, run_timed, quick_env):
+    result, elapsed = run_timed(node_command(module, "--params-file", GAME, "-p", "discount:=1.0"), quick_env)
     assert_refused(result, elapsed, "discount", "(0, 1)")
-    result, elapsed = run_timed(node_command(module, "--params-file", "/nonexistent.yaml"), quick_env())
+    result, elapsed = run_timed(node_command(module, "--params-file", "/nonexistent.yaml"), quick_env)
     assert_refused(result, elapsed, "/nonexistent.yaml")
 
 
-def test_robot_files_that_do_not_fit_together(tmp_path):
+def test_robot_files_that_do_not_fit_together(tmp_path, liapq, run_timed, quick_env):
     # robot_1.yaml claiming robot 0: a learner in namespace robot_1 with robot_index 0.
     wrong = tmp_path / "robot_1.yaml"
     wrong.write_text("/robot_1/learner:\n  ros__parameters:\n    robot_index: 0\n")
     result, elapsed = run_timed(node_command("learner_node", "-r", "__ns:=/robot_1", "--params-file", GAME,
-                                             "--params-file", str(wrong)), quick_env())
+                                             "--params-file", str(wrong)), quick_env)
     assert_refused(result, elapsed, "robot_index", "robot_1")
     # A robot index beyond the number of robots (2 robots: 0 and 1).
     result, elapsed = run_timed(node_command("learner_node", "-r", "__ns:=/robot_2", "--params-file", GAME),
-                                quick_env())
+                                quick_env)
     assert_refused(result, elapsed, "robot_index", "[0, 1]")
     result, elapsed = run_timed(node_command("learner_node", "-r", "__ns:=/spare", "--params-file", GAME,
-                                             "-p", "robot_index:=7"), quick_env())
+                                             "-p", "robot_index:=7"), quick_env)
     assert_refused(result, elapsed, "robot_index", "[0, 1]")
     # liapq launch checks the same before starting anything.
-    from rosgraph_util import liapq
-
     result = liapq("launch", "--params-file", GAME, "--params-file", str(CONFIG / "robot_0.yaml"),
                    "--params-file", str(wrong), "--out", str(tmp_path / "never"), timeout=60)
     assert result.returncode == 2 and "robot_index" in result.stderr
     assert not (tmp_path / "never").exists()
 
 
-def test_an_integer_for_a_number_is_that_number(tmp_path):
+def test_an_integer_for_a_number_is_that_number(tmp_path, isolated_env, probe):
     """``epsilon: 1`` is 1.0, not a type error (checked on the running node's parameters)."""
     from rcl_interfaces.msg import ParameterType
     from rcl_interfaces.srv import GetParameters
@@ -143,7 +146,7 @@ def test_an_integer_for_a_number_is_that_number(tmp_path):
                                          "-p", "learning_rate_decay:=20"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
-        with probe_node(env, "param_probe") as (node, executor):
+        with probe(env, "param_probe") as (node, executor):
             client = node.create_client(GetParameters, "/robot_0/learner/get_parameters")
             if not client.wait_for_service(timeout_sec=20):
                 proc.kill()
@@ -178,13 +181,13 @@ class _Coordinator:
         return out + err
 
 
-def _wait_for_coordinator(env):
+def _wait_for_coordinator(env, probe):
     """Until the coordinator's latched game parameters can be read (start-up of the coordinator)."""
     from std_msgs.msg import String
 
     from liapq_ros.nodes.common import GAME_TOPIC, LATCHED_SUB_QOS
 
-    with probe_node(env, "game_probe") as (node, executor):
+    with probe(env, "game_probe") as (node, executor):
         got = []
         node.create_subscription(String, GAME_TOPIC, got.append, LATCHED_SUB_QOS)
         deadline = time.monotonic() + 30
@@ -193,13 +196,14 @@ def _wait_for_coordinator(env):
         assert got, "the coordinator did not publish its game parameters"
 
 
-def test_game_parameters_that_differ_from_the_coordinator_are_refused_before_any_step(tmp_path):
+def test_game_parameters_that_differ_from_the_coordinator_are_refused_before_any_step(
+        tmp_path, run_timed, isolated_env, probe):
     env = isolated_env()
     coordinator = _Coordinator(tmp_path, env)
     good = coordinator.file
     others = []
     try:
-        _wait_for_coordinator(env)
+        _wait_for_coordinator(env, probe)
         # A learner and the world of a different game: each exits 2 within 2 s of its start.
         other_game = _tiny_file(tmp_path, "other.yaml", discount=0.95)
         result, elapsed = run_timed(node_command(*LEARNER_0, "--params-file", other_game), env)
@@ -231,13 +235,13 @@ def test_game_parameters_that_differ_from_the_coordinator_are_refused_before_any
     assert '"iterations": 0' in learner_out, learner_out
 
 
-def test_two_learners_for_one_robot(tmp_path):
+def test_two_learners_for_one_robot(tmp_path, run_timed, isolated_env, probe):
     """The learner started later finds the other's heartbeat and exits 2; the first goes on."""
     env = isolated_env()
     coordinator = _Coordinator(tmp_path, env)
     good = coordinator.file
     try:
-        _wait_for_coordinator(env)
+        _wait_for_coordinator(env, probe)
         first = subprocess.Popen(node_command("learner_node", "-r", "__ns:=/robot_1", "--params-file", good),
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         time.sleep(3.0)
@@ -268,7 +272,7 @@ def test_two_learners_for_one_robot(tmp_path):
 
 
 def _udp_ports(pid: int) -> set[int]:
-    """The local ports of the UDP sockets process ``pid`` holds (from /proc)."""
+    """Return the local ports of the UDP sockets process ``pid`` holds (from /proc)."""
     import os
     import re
 
@@ -294,14 +298,15 @@ def _udp_ports(pid: int) -> set[int]:
 
 
 @pytest.mark.parametrize("user_range, multicast", [(None, False), ("LOCALHOST", False), ("SUBNET", True)])
-def test_nodes_keep_discovery_on_this_machine_unless_told_otherwise(user_range, multicast):
-    """Without ROS_AUTOMATIC_DISCOVERY_RANGE a node discovers on localhost only.
+def test_nodes_keep_discovery_on_this_machine_unless_told_otherwise(user_range, multicast, quick_env):
+    """
+    Without ROS_AUTOMATIC_DISCOVERY_RANGE a node discovers on localhost only.
 
     Observable from outside: Fast DDS opens the multicast discovery port of the domain,
     7400 + 250 x domain, only when discovery goes beyond this machine (SUBNET); with
     LOCALHOST it finds peers by unicast on the loopback. A range the user sets is kept.
     """
-    env = quick_env()
+    env = quick_env
     env.pop("ROS_AUTOMATIC_DISCOVERY_RANGE", None)
     if user_range is not None:
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = user_range
@@ -329,7 +334,7 @@ def test_nodes_keep_discovery_on_this_machine_unless_told_otherwise(user_range, 
 
 
 @pytest.mark.parametrize("keystore", ["none", "empty", "enclaves"])
-def test_enforced_security_makes_start_up_fail(tmp_path, keystore):
+def test_enforced_security_makes_start_up_fail(tmp_path, keystore, run_timed, isolated_env):
     """This ROS build has no DDS security: asking to enforce it must not run unprotected."""
     extra = {"ROS_SECURITY_ENABLE": "true", "ROS_SECURITY_STRATEGY": "Enforce"}
     if keystore != "none":
@@ -344,9 +349,7 @@ def test_enforced_security_makes_start_up_fail(tmp_path, keystore):
                        only_line=keystore != "enclaves")
 
 
-def test_launch_with_enforced_security_fails(tmp_path):
-    from rosgraph_util import liapq
-
+def test_launch_with_enforced_security_fails(tmp_path, liapq, isolated_env):
     env = isolated_env(ROS_SECURITY_ENABLE="true", ROS_SECURITY_STRATEGY="Enforce")
     started = time.monotonic()
     result = liapq("launch", *set_args(TINY_GAME), "--out", str(tmp_path / "out"), env=env, timeout=60)

@@ -1,4 +1,5 @@
-"""Crashes, restarts, dead peers and shutdown of the real ROS graph.
+"""
+Crashes, restarts, dead peers and shutdown of the real ROS graph.
 
 * A SIGKILLed learner is reported missing by the world and the coordinator within 4 s
   (QoS liveliness, lease 1.5 s); the world pauses, no halt is declared; restarted with
@@ -21,8 +22,8 @@ import time
 
 import pytest
 
-from rosgraph_util import REPO, TINY_GAME, read_summary, require_rclpy, set_args
-from test_reliability_support import Graph, Monitor, isolated_env, node_counters, proc_alive, trials_done
+from rosgraph_util import (REPO, TINY_GAME, Graph, Monitor, node_command, node_counters, proc_alive, read_summary,
+                           set_args, trials_done)
 
 DETECTION_BOUND_S = 4.0
 SIGNAL_BOUND_S = 2.0
@@ -35,17 +36,7 @@ RESUME_EPSILON = 0.02   # for runs killed and restarted on the way: ~3,200 trial
 VALUE_BOUND = 0.1
 
 
-def setup_module():
-    require_rclpy()
-
-
-@pytest.fixture
-def isolated(monkeypatch):
-    """A ROS domain of its own, also for the test process's monitor."""
-    env = isolated_env()
-    for key, value in env.items():
-        monkeypatch.setenv(key, value)
-    return env
+pytestmark = pytest.mark.ros
 
 
 def _missing(values: dict) -> list[str]:
@@ -79,12 +70,12 @@ def _wait_trials(monitor: Monitor, graph: Graph, at_least: int, timeout: float =
     return trials_done(monitor)
 
 
-def test_a_killed_learner_is_detected_and_resumes_from_its_checkpoint(tmp_path, isolated):
+def test_a_killed_learner_is_detected_and_resumes_from_its_checkpoint(tmp_path, isolated, make_graph, make_monitor):
     # epsilon 0.02: ~3,200 trials to the halt (0.1: ~1,200), so that both kills, which the
     # test times by the 1 Hz status, come long before the run could halt.
     sets = [*TINY_GAME, f"epsilon={RESUME_EPSILON}", "checkpoint_interval=10", "resume=true"]
-    graph = Graph(tmp_path, sets, env=isolated)
-    monitor = Monitor()
+    graph = make_graph(sets, env=isolated)
+    monitor = make_monitor()
     latencies = []
     try:
         time.sleep(1.0)
@@ -136,14 +127,13 @@ def test_a_killed_learner_is_detected_and_resumes_from_its_checkpoint(tmp_path, 
     assert "Traceback" not in graph.all_logs()
 
 
-def test_no_halt_is_declared_while_a_learner_is_missing(tmp_path, isolated):
+def test_no_halt_is_declared_while_a_learner_is_missing(tmp_path, isolated, make_graph, make_monitor):
     """The wall-time budget runs out while robot 0's learner is dead: the halt waits for it."""
     # The budget (counted from trial 1) must outlast the moment the test sees trial 20 and
     # kills the learner, also when the 1 Hz status reaches the test late: 6 s leaves room.
     budget_s = 6.0
-    graph = Graph(tmp_path, [*TINY_GAME, "algorithm=iapq", f"max_wall_time={budget_s}", "resume=true"],
-                  env=isolated)
-    monitor = Monitor()
+    graph = make_graph([*TINY_GAME, "algorithm=iapq", f"max_wall_time={budget_s}", "resume=true"], env=isolated)
+    monitor = make_monitor()
     try:
         time.sleep(1.0)
         graph.start_all()
@@ -169,9 +159,9 @@ def test_no_halt_is_declared_while_a_learner_is_missing(tmp_path, isolated):
           f"{monitor.halts[0][0] - restarted:.2f} s after it was restarted")
 
 
-def test_a_restarted_world_continues_the_run(tmp_path, isolated):
-    graph = Graph(tmp_path, [*TINY_GAME, f"epsilon={RESUME_EPSILON}"], env=isolated)   # the kill long before the halt
-    monitor = Monitor()
+def test_a_restarted_world_continues_the_run(tmp_path, isolated, make_graph, make_monitor):
+    graph = make_graph([*TINY_GAME, f"epsilon={RESUME_EPSILON}"], env=isolated)   # the kill long before the halt
+    monitor = make_monitor()
     try:
         time.sleep(1.0)
         graph.start_all()
@@ -210,10 +200,10 @@ def test_a_restarted_world_continues_the_run(tmp_path, isolated):
     (("coordinator", signal.SIGINT), ("world", signal.SIGTERM), ("robot_1/learner", signal.SIGINT),
      ("robot_0/learner", signal.SIGTERM)),
 ], ids=["learners-first", "coordinator-first"])
-def test_sigint_and_sigterm_stop_any_node_cleanly(tmp_path, isolated, plan):
+def test_sigint_and_sigterm_stop_any_node_cleanly(tmp_path, isolated, plan, make_graph, make_monitor):
     # IAPQ has no stopping rule: the run goes on until the signals.
-    graph = Graph(tmp_path, [*TINY_GAME, "algorithm=iapq", "checkpoint_interval=0"], env=isolated)
-    monitor = Monitor()
+    graph = make_graph([*TINY_GAME, "algorithm=iapq", "checkpoint_interval=0"], env=isolated)
+    monitor = make_monitor()
     times = {}
     try:
         time.sleep(1.0)
@@ -256,10 +246,8 @@ def _catches_sigterm(pid: int) -> bool:
     return False
 
 
-def test_a_signal_at_any_moment_of_start_up_ends_a_node_quietly(tmp_path):
+def test_a_signal_at_any_moment_of_start_up_ends_a_node_quietly(tmp_path, isolated_env):
     """Also while Python is still importing rclpy, or ROS is starting: exit 0, no traceback."""
-    from test_reliability_support import node_command
-
     env = isolated_env()
     game = str(REPO / "config" / "default_game.yaml")
     modules = [("world_node",), ("coordinator_node",), ("learner_node", "-r", "__ns:=/robot_0")]
@@ -293,7 +281,7 @@ def test_a_signal_at_any_moment_of_start_up_ends_a_node_quietly(tmp_path):
 
 
 @pytest.mark.parametrize("sig, expected", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_liapq_launch_stops_the_whole_graph(tmp_path, sig, expected):
+def test_liapq_launch_stops_the_whole_graph(tmp_path, sig, expected, isolated_env):
     env = isolated_env(PYTHONUNBUFFERED="1")
     launch = subprocess.Popen([sys.executable, "-m", "liapq_ros.cli", "launch", "--out", str(tmp_path / "out"),
                                *set_args([*TINY_GAME, "algorithm=iapq"])],

@@ -1,4 +1,5 @@
-"""``liapq reproduce --quick``: the tooling end to end, and the pieces it relies on.
+"""
+``liapq reproduce --quick``: the tooling end to end, and the pieces it relies on.
 
 The quick run (about a minute on two cores) is made once per session into a temporary
 directory; the tests then check that every output exists and is well formed, and that
@@ -74,6 +75,7 @@ def read_gz_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:
         return list(reader.fieldnames), list(reader)
 
 
+@pytest.mark.ros
 def test_report_sections_and_claims(quick_out):
     text = (quick_out / "results.md").read_text()
     positions = [text.find(s) for s in SECTIONS]
@@ -89,6 +91,7 @@ def test_report_sections_and_claims(quick_out):
         assert verdict in VERDICTS, row
 
 
+@pytest.mark.ros
 def test_figures_exist_and_decode(quick_out):
     import matplotlib
 
@@ -109,6 +112,7 @@ def test_figures_exist_and_decode(quick_out):
         assert float(np.std(image)) > 0.01, f"{name} looks blank"
 
 
+@pytest.mark.ros
 def test_runs_csv_matches_plan_and_trial_csvs(quick_out):
     runs = read_runs(quick_out)
     specs = quick_specs()
@@ -141,6 +145,7 @@ def test_runs_csv_matches_plan_and_trial_csvs(quick_out):
         assert 0.0 <= float(row["reach_probability_pi"]) <= 1.0 + 1e-12
 
 
+@pytest.mark.ros
 def test_checkpoints_csv(quick_out):
     fields, rows = read_gz_csv(quick_out / "data" / "checkpoints.csv.gz")
     assert tuple(fields) == CHECKPOINT_FIELDS
@@ -166,6 +171,7 @@ def _fmt_int(x: float) -> str:
     return f"{round(x):,}"
 
 
+@pytest.mark.ros
 def test_report_numbers_match_csvs(quick_out):
     text = (quick_out / "results.md").read_text()
     runs = read_runs(quick_out)
@@ -188,6 +194,7 @@ def test_report_numbers_match_csvs(quick_out):
             assert f"ε = 0.1: LIAPQ halted in 3/3 runs after a median of {_fmt_int(med)} trials" in text
 
 
+@pytest.mark.ros
 def test_quick_writes_nothing_big(quick_out):
     total = sum(p.stat().st_size for p in quick_out.rglob("*") if p.is_file())
     assert total < 5_000_000

@@ -1,4 +1,5 @@
-"""The ROS graph for real: world, learners and coordinator as separate processes.
+"""
+The ROS graph for real: world, learners and coordinator as separate processes.
 
 Every test here starts node processes on this run's own ROS_DOMAIN_ID with discovery
 limited to localhost (see rosgraph_util). Nothing of rclpy is mocked.
@@ -11,8 +12,8 @@ import time
 import numpy as np
 import pytest
 
-from rosgraph_util import (CONFIG, DEFAULT_FILES, TINY_GAME, file_args, liapq, node, read_summary,
-                           read_tables, read_trials_csv, require_rclpy, ros_env, set_args)
+from rosgraph_util import (CONFIG, DEFAULT_FILES, TINY_GAME, file_args, read_summary, read_tables, read_trials_csv,
+                           set_args)
 
 from liapq_ros.core.engine import Engine
 from liapq_ros.core.parameters import parse_set_option
@@ -22,15 +23,17 @@ SUMMARY_KEYS = {"algorithm", "seed", "halted", "trials", "iterations", "v_star_s
                 "expected_steps_star", "expected_steps_pi", "final_policies_missing", "wall_s"}
 
 
-def setup_module():
-    require_rclpy()
+pytestmark = pytest.mark.ros
 
 
 @pytest.fixture(scope="module")
 def default_ros_run(tmp_path_factory):
-    """The README's main job: the default two-robot scenario over ROS, to its halt."""
+    """Run the README's main job: the default two-robot scenario over ROS, to its halt."""
+    import rosgraph_util
+
+    rosgraph_util.require_rclpy()
     out = tmp_path_factory.mktemp("ros_default")
-    result = liapq("launch", "--json", "--out", str(out), timeout=400)
+    result = rosgraph_util.liapq("launch", "--json", "--out", str(out), timeout=400)
     return result, out
 
 
@@ -51,7 +54,7 @@ def test_default_scenario_halts_and_every_node_exits_0(default_ros_run):
     assert summary["reach_probability_pi"] >= 0.99
 
 
-def test_ros_graph_and_in_process_engine_give_the_same_run(default_ros_run, tmp_path):
+def test_ros_graph_and_in_process_engine_give_the_same_run(default_ros_run, tmp_path, liapq):
     _, ros_out = default_ros_run
     result = liapq("train", "--json", "--out", str(tmp_path), timeout=300)
     assert result.returncode == 0, result.stderr
@@ -86,7 +89,8 @@ class _Recorder:
         topics = [("/world/step", Float64MultiArray, PROTOCOL_QOS), ("/world/markers", MarkerArray, LATCHED_SUB_QOS),
                   ("/world/status", DiagnosticStatus, MONITOR_QOS),
                   ("/coordinator/trial_start", Int64MultiArray, LATCHED_SUB_QOS),
-                  ("/coordinator/halt", String, LATCHED_SUB_QOS), ("/coordinator/game_parameters", String, LATCHED_SUB_QOS),
+                  ("/coordinator/halt", String, LATCHED_SUB_QOS),
+                  ("/coordinator/game_parameters", String, LATCHED_SUB_QOS),
                   ("/coordinator/status", DiagnosticStatus, MONITOR_QOS)]
         for j in range(num_robots):
             topics += [(f"/robot_{j}/action", Int64MultiArray, PROTOCOL_QOS),
@@ -115,9 +119,7 @@ class _Recorder:
         self.observer.close()
 
 
-def test_every_topic_carries_its_documented_messages(tmp_path, monkeypatch):
-    for key, value in ros_env().items():
-        monkeypatch.setenv(key, value)
+def test_every_topic_carries_its_documented_messages(tmp_path, graph_env, liapq):
     recorder = _Recorder(num_robots=2)
     try:
         time.sleep(1.0)  # let the recorder be discovered before the graph starts
@@ -184,7 +186,7 @@ def test_every_topic_carries_its_documented_messages(tmp_path, monkeypatch):
     assert {"grid", "goals", "robots"} <= namespaces
 
 
-def test_a_robot_parameter_file_changes_that_robot_only(tmp_path):
+def test_a_robot_parameter_file_changes_that_robot_only(tmp_path, liapq):
     robot_1 = tmp_path / "robot_1_explores.yaml"
     robot_1.write_text("/robot_1/learner:\n  ros__parameters:\n    robot_index: 1\n    exploration: 0.6\n")
     files = [CONFIG / "default_game.yaml", CONFIG / "robot_0.yaml", robot_1, CONFIG / "coordinator.yaml"]
@@ -214,16 +216,16 @@ def test_a_robot_parameter_file_changes_that_robot_only(tmp_path):
     (["-p", "no_such_parameter:=3"], "no_such_parameter"),
     (["-p", "success_probability:=1.5"], "success_probability"),
 ])
-def test_a_bad_parameter_is_refused_with_its_name(args, name):
+def test_a_bad_parameter_is_refused_with_its_name(args, name, run_node):
     started = time.monotonic()
-    result = node("learner_node", "-r", "__ns:=/robot_0", "--params-file", str(CONFIG / "default_game.yaml"),
-                  *args, timeout=30)
+    result = run_node("learner_node", "-r", "__ns:=/robot_0", "--params-file", str(CONFIG / "default_game.yaml"),
+                      *args, timeout=30)
     assert result.returncode == 2
     assert name in result.stderr and "Traceback" not in result.stderr
     assert time.monotonic() - started < 10
 
 
-def test_launch_refuses_bad_input_before_starting_anything(tmp_path):
+def test_launch_refuses_bad_input_before_starting_anything(tmp_path, liapq):
     result = liapq("launch", "--set", "starts=[0, 0, 9, 9]", "--out", str(tmp_path / "never"), timeout=60)
     assert result.returncode == 2
     assert result.stderr.strip().count("\n") == 0 and "starts" in result.stderr

@@ -1,4 +1,5 @@
-"""Young's adaptive play over the other robots' joint actions (SPEC section 3).
+"""
+Young's adaptive play over the other robots' joint actions (SPEC section 3).
 
 Agent j keeps, for each joint state s, the history H_j(s) of the last ``memory`` joint
 actions of the other robots observed in s. To act it samples ``sample_size`` entries of
@@ -24,7 +25,7 @@ import numpy as np
 
 
 def uniform_distribution(num_other_actions: int) -> np.ndarray:
-    """The uniform distribution over the others' joint actions (a shared, read-only array)."""
+    """Return the uniform distribution over the others' joint actions (a shared, read-only array)."""
     uniform = _UNIFORM.get(num_other_actions)
     if uniform is None:
         uniform = np.full(num_other_actions, 1.0 / num_other_actions)
@@ -47,7 +48,8 @@ DISTRIBUTION_CACHE_SIZE = 4096
 
 
 class OpponentHistory:
-    """H_j(s): a bounded window of the others' joint actions with running counts.
+    """
+    H_j(s): a bounded window of the others' joint actions with running counts.
 
     ``counts[a_-j]`` (a list) is how often a_-j occurs in the window. The empirical
     distribution is cached until the next :meth:`record`; do not modify it.
@@ -91,7 +93,7 @@ class OpponentHistory:
         return distribution
 
     def frequent(self, threshold: float) -> frozenset[int]:
-        """The a_-j whose probability in :meth:`distribution` is >= ``threshold``."""
+        """Return the a_-j whose probability in :meth:`distribution` is >= ``threshold``."""
         total = len(self.window)
         if total == 0:
             total, counts = len(self.counts), (1,) * len(self.counts)     # uniform: 1 / K each
@@ -138,7 +140,8 @@ class AdaptivePlay:
 
     def draw_sample(self, history: OpponentHistory, num_other_actions: int,
                     rng: np.random.Generator) -> np.ndarray:
-        """The empirical distribution of ``sample_size`` entries of a longer window.
+        """
+        Return the empirical distribution of ``sample_size`` entries of a longer window.
 
         One ``rng.choice(len(history), size=sample_size, replace=False)`` (the only draw).
         """
@@ -158,7 +161,8 @@ class AdaptivePlay:
         return distribution
 
     def select(self, q: np.ndarray, history: OpponentHistory | None, rng: np.random.Generator) -> int:
-        """An action for a state with joint Q-values ``q`` (own action x others' joint action).
+        """
+        Return an action for a state with joint Q-values ``q`` (own action x others' joint action).
 
         Draw order (fixed, so runs replay bit for bit): one uniform for exploration; if
         exploring, one integer for the action; else the history sample (when the window
@@ -175,7 +179,8 @@ TIE_TOLERANCE = 1e-12
 
 
 def break_ties(utilities: Sequence[float] | np.ndarray, rng: np.random.Generator) -> int:
-    """argmax with ties broken uniformly by ``rng`` (no draw when the maximum is unique).
+    """
+    Return the argmax with ties broken uniformly by ``rng`` (no draw when the maximum is unique).
 
     Tied: within ``TIE_TOLERANCE`` of the maximum. One ``rng.integers(number of tied
     actions)`` when the maximum is tied.

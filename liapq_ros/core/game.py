@@ -1,4 +1,5 @@
-"""The grid stochastic game of the paper's Section 6 (SPEC section 1).
+"""
+The grid stochastic game of the paper's Section 6 (SPEC section 1).
 
 A ``width`` x ``height`` grid, optional obstacle cells and ``n >= 2`` robots, each with
 a start and a goal cell. Every robot has the four actions E, W, N, S. A move succeeds
@@ -92,7 +93,8 @@ class GridGame:
         if len(self.starts) < 2:
             raise GameConfigError("starts", f"needs at least 2 robots (x0, y0, x1, y1, ...), got {len(self.starts)}")
         if len(self.goals) != len(self.starts):
-            raise GameConfigError("goals", f"needs one goal per robot: {len(self.starts)} starts but {len(self.goals)} goals")
+            raise GameConfigError("goals", f"needs one goal per robot: {len(self.starts)} starts but "
+                                           f"{len(self.goals)} goals")
         for name, cells in (("starts", self.starts), ("goals", self.goals)):
             if len(set(cells)) != len(cells):
                 raise GameConfigError(name, f"cells must be distinct, got {list(cells)}")
@@ -188,7 +190,7 @@ class GridGame:
 
     @cached_property
     def terminal_state(self) -> int:
-        """The absorbing joint state with every robot on its goal."""
+        """Return the absorbing joint state with every robot on its goal."""
         return self.encode_state(self.goals)
 
     def is_terminal(self, state: int) -> bool:
@@ -218,7 +220,8 @@ class GridGame:
         return self.move_table.tolist()
 
     def resolve(self, current: Sequence[int], proposed: Sequence[int]) -> tuple[list[int], list[bool]]:
-        """Apply the collision rules to realized moves (cell indices).
+        """
+        Apply the collision rules to realized moves (cell indices).
 
         Returns the cells the robots end in and which robots collided. Two robots
         conflict when their proposed cells are equal or when they would swap cells; every
@@ -267,8 +270,10 @@ class GridGame:
         rewards = tuple(collision_reward if hit else step_reward for hit in collided)
         return self.encode_cells(end), rewards
 
-    def sample_step(self, state: int, actions: Sequence[int], rng: np.random.Generator) -> tuple[int, tuple[float, ...]]:
-        """Sample one step of the game with the world's generator.
+    def sample_step(self, state: int, actions: Sequence[int],
+                    rng: np.random.Generator) -> tuple[int, tuple[float, ...]]:
+        """
+        Sample one step of the game with the world's generator.
 
         Draws exactly one ``rng.random(n)`` per non-terminal step, so a run is a
         deterministic function of the seed and the actions.
@@ -324,15 +329,18 @@ class GridGame:
         return cells
 
     def joint_model(self) -> "JointModel":
-        """The exact joint transition model, vectorized over all joint states."""
+        """Return the exact joint transition model, vectorized over all joint states."""
         return JointModel.build(self)
 
 
 @dataclass
 class JointModel:
-    """Exact joint model in arrays: for each state s, joint action a and success pattern k,
-    ``next_state[s, a, k]`` with probability ``probability[k]`` and team reward
-    ``reward[s, a, k]`` (the mean of the robots' rewards; every robot's for n = 2).
+    """
+    Exact joint model of the game in arrays.
+
+    For each state s, joint action a and success pattern k: ``next_state[s, a, k]`` with
+    probability ``probability[k]`` and team reward ``reward[s, a, k]`` (the mean of the
+    robots' rewards; every robot's for n = 2).
 
     The terminal state maps to itself with reward 0. Built with the same collision rules
     as :meth:`GridGame.resolve`, applied to arrays (a test checks both agree on every

@@ -1,5 +1,7 @@
-"""Parameters: one schema for the ROS nodes and the ``liapq`` command, and the reading of
-ROS 2 parameter YAML files without ROS.
+"""
+Parameters: one schema for the ROS nodes and the ``liapq`` command.
+
+Also the reading of ROS 2 parameter YAML files without ROS.
 
 A parameter file has one section per node name pattern, each with ``ros__parameters``::
 
@@ -75,7 +77,7 @@ class ParameterSpec:
         return kind
 
     def coerce(self, value: Any) -> Any:
-        """The value as this parameter's type, or :class:`ParameterError` naming it."""
+        """Return the value as this parameter's type, or :class:`ParameterError` naming it."""
         bad = ParameterError(self.name, f"must be {self.allowed()}, got {value!r}")
         if self.type == "bool":
             if not isinstance(value, bool):
@@ -276,7 +278,7 @@ def _flatten(params: Mapping, prefix: str = "") -> dict[str, Any]:
 
 
 def node_pattern_matches(pattern: str, node_name: str) -> bool:
-    """rcl's node-name matching: ``*`` is one token, ``**`` any number of tokens."""
+    """Match a node name as rcl does: ``*`` is one token, ``**`` any number of tokens."""
     regex = ""
     for token in pattern.strip("/").split("/"):
         if token == "**":
@@ -305,7 +307,8 @@ def parse_set_option(text: str) -> tuple[str, Any]:
 
 def collect_overrides(sections: Sequence[ParameterSection], node_name: str,
                       extra: Iterable[tuple[str, Any]] = ()) -> dict[str, Any]:
-    """The raw parameter values that apply to ``node_name``, resolved exactly as rcl does.
+    """
+    Return the raw parameter values that apply to ``node_name``, resolved exactly as rcl does.
 
     rcl merges the sections of all files by node-name key (a later value for the same key
     and name wins) and then applies the keys that match the node in the order each key
@@ -325,7 +328,8 @@ def collect_overrides(sections: Sequence[ParameterSection], node_name: str,
 
 
 def resolve_node_parameters(role: str, raw: Mapping[str, Any]) -> dict[str, Any]:
-    """Typed values of every parameter of ``role``: defaults, then ``raw``.
+    """
+    Typed values of every parameter of ``role``: defaults, then ``raw``.
 
     Unknown names (read by no node of this package) are refused; names that another node
     reads are ignored here, as ROS ignores overrides a node does not declare.
@@ -368,7 +372,7 @@ def budget_from_parameters(values: Mapping[str, Any]) -> Budget:
 
 
 def robot_index_of(values: Mapping[str, Any], namespace: str) -> int:
-    """The learner's robot index: its parameter, or the number in a ``robot_<index>`` namespace."""
+    """Return the learner's robot index: its parameter, or the number in a ``robot_<index>`` namespace."""
     if values["robot_index"] >= 0:
         return int(values["robot_index"])
     match = re.fullmatch(r"/?robot_(\d+)/?", namespace)
@@ -382,5 +386,5 @@ GAME_PARAMETERS = tuple(spec.name for spec in SCHEMA if spec.read_only and spec.
 
 
 def game_signature(values: Mapping[str, Any]) -> dict[str, Any]:
-    """The game parameters that every node must agree on (checked at start-up)."""
+    """Return the game parameters that every node must agree on (checked at start-up)."""
     return {name: values[name] for name in GAME_PARAMETERS}

@@ -1,4 +1,5 @@
-"""Single-agent relaxation MDP_j and its optimal Q-values (SPEC section 2, paper 4.1.2).
+"""
+Single-agent relaxation MDP_j and its optimal Q-values (SPEC section 2, paper 4.1.2).
 
 MDP_j leaves robot j alone on the grid with the same moves and failure probability. Its
 reward (eq. 5) is the best reward over the other robots' cells and actions: 0 on j's own
@@ -45,7 +46,8 @@ def solve_relaxation(game: GridGame, robot: int, tolerance: float = 1e-12,
 def learn_relaxation(game: GridGame, robot: int, rng: np.random.Generator, episodes: int = 2000,
                      max_episode_steps: int = 200, learning_rate: float = 0.5,
                      exploration: float = 0.2) -> np.ndarray:
-    """Q*_j learned by single-agent Q-learning on MDP_j, for when its model is unknown.
+    """
+    Q*_j learned by single-agent Q-learning on MDP_j, for when its model is unknown.
 
     Each episode starts in a uniformly drawn free cell and runs epsilon-greedy to the goal;
     the learning rate of each (cell, action) is ``learning_rate / visits``. Unvisited pairs

@@ -25,7 +25,8 @@ def trials_csv_text(records: Sequence[TrialRecord]) -> str:
 
 
 class TrialsCsvWriter:
-    """``trials.csv`` written a row at a time, so a long run does not keep its records.
+    """
+    ``trials.csv`` written a row at a time, so a long run does not keep its records.
 
     The rows go to a temporary file beside ``out_dir/trials.csv`` (temporaries an earlier,
     killed writer left there are removed first); :meth:`commit` makes it ``trials.csv`` at

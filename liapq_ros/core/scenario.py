@@ -1,4 +1,5 @@
-"""A whole run's configuration from parameter files, read the way the ROS graph reads them.
+"""
+A whole run's configuration from parameter files, read the way the ROS graph reads them.
 
 The world reads the section(s) matching ``/world``, learner j those matching
 ``/robot_<j>/learner`` and the coordinator those matching ``/coordinator``; the number of
@@ -23,7 +24,8 @@ DEFAULT_FILES = ("default_game.yaml", "robot_0.yaml", "robot_1.yaml", "coordinat
 
 
 def config_directory() -> Path:
-    """The package's ``config`` directory.
+    """
+    Return the package's ``config`` directory.
 
     The source tree's when this code runs from a checkout (so edits to ``config/`` take
     effect), else the installed share directory: the ament index's (colcon install), or

@@ -9,7 +9,8 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class SearchThenConverge:
-    """alpha = alpha0 * tau / (tau + n), n the number of earlier updates of that Q-value.
+    """
+    alpha = alpha0 * tau / (tau + n), n the number of earlier updates of that Q-value.
 
     The paper's schedule: close to ``alpha0`` while ``n`` is small against ``tau``
     ("search"), then decaying like ``1 / n`` ("converge").

@@ -1,4 +1,5 @@
-"""Saving and restoring a learner's tables: plain numpy arrays in an ``.npz`` file.
+"""
+Saving and restoring a learner's tables: plain numpy arrays in an ``.npz`` file.
 
 No pickle: every field is a numeric array, and the generator state and the configuration
 are stored as JSON text in a uint8 array. Files are written atomically (a temporary file
@@ -67,7 +68,8 @@ def learner_arrays(learner: AdaptivePlayQLearner, extra_meta: dict | None = None
 
 
 def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
-    """SHA-256 over every array's name, dtype, shape and bytes (``meta`` excluded).
+    """
+    SHA-256 over every array's name, dtype, shape and bytes (``meta`` excluded).
 
     Stored in the meta so that a reader can tell a complete file of one state from any
     other content: :func:`verify_arrays` recomputes it.
@@ -83,7 +85,8 @@ def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
 
 
 def save_learner(learner: AdaptivePlayQLearner, path: str | Path, extra_meta: dict | None = None) -> Path:
-    """Write the learner's tables to ``path`` (``.npz``) atomically.
+    """
+    Write the learner's tables to ``path`` (``.npz``) atomically.
 
     ``extra_meta`` (JSON-able) is stored under ``meta["node"]`` (the learner node keeps
     its checkpoint bookkeeping there: game parameters, trial number, instance).
@@ -96,7 +99,8 @@ def read_meta(arrays: Any) -> dict:
 
 
 def load_checkpoint(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
-    """Every array of a saved learner and its meta, checked: no pickle, complete, one state.
+    """
+    Every array of a saved learner and its meta, checked: no pickle, complete, one state.
 
     Raises ``ValueError`` (naming the file) when the file is not a learner table file of
     this format or its content does not match the digest it carries.
@@ -128,7 +132,8 @@ _ARRAY_NAMES = ("states", "q", "updates", "history", "new_successor_probability"
 
 
 def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
-    """Load tables saved by :func:`save_learner` into a learner built with the same config.
+    """
+    Load tables saved by :func:`save_learner` into a learner built with the same config.
 
     Returns the file's meta. Raises ``ValueError`` naming the file when it cannot be used.
 
@@ -174,7 +179,8 @@ def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
 
 
 class AtomicFile:
-    """A file that replaces ``path`` all at once, when it is committed.
+    """
+    A file that replaces ``path`` all at once, when it is committed.
 
     The data goes to a temporary file ``.<name>.<random>.tmp`` in the same directory;
     :meth:`commit` fsyncs it, moves it over ``path`` (``os.replace``) and fsyncs the directory:
@@ -219,7 +225,8 @@ class AtomicFile:
 
 
 def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
-    """Replace ``path`` atomically with what ``write`` writes to a binary file handle.
+    """
+    Replace ``path`` atomically with what ``write`` writes to a binary file handle.
 
     See :class:`AtomicFile`; a failed ``write`` leaves ``path`` as it was and removes the
     temporary file.
@@ -253,7 +260,8 @@ def _fsync_directory(directory: Path) -> None:
 
 
 def remove_stale_temporaries(path: str | Path) -> list[Path]:
-    """Delete the temporary files an interrupted :class:`AtomicFile` of ``path`` left.
+    """
+    Delete the temporary files an interrupted :class:`AtomicFile` of ``path`` left.
 
     A process killed while writing leaves ``.<name>.<random>.tmp`` beside ``path``; the
     file itself is intact (the old or the new state). Call only while no other process

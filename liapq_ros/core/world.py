@@ -13,7 +13,8 @@ from .protocol import NO_ACTION, ActionReply, StepObservation
 
 
 class WorldSimulation:
-    """Runs trials of the game: a start state, then one sampled step per set of replies.
+    """
+    Runs trials of the game: a start state, then one sampled step per set of replies.
 
     A trial ends when the state is terminal, after ``max_trial_steps`` steps, or (LIAPQ)
     when every learner replied that it stands in a state it has solved. The generator is
@@ -42,7 +43,7 @@ class WorldSimulation:
         return StepObservation(trial, 0, start_state, NO_ACTION, zeros, start_state, terminal, terminal)
 
     def advance(self, replies: Sequence[ActionReply]) -> StepObservation:
-        """The next observation, given every robot's reply to the current one (robot order)."""
+        """Return the next observation, given every robot's reply to the current one (robot order)."""
         if self.trial_over:
             raise RuntimeError("advance() after the trial ended; call start_trial() first")
         game = self.game

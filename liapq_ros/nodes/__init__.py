@@ -1,4 +1,5 @@
-"""The ROS nodes of the graph: world, learner (one per robot), coordinator.
+"""
+The ROS nodes of the graph: world, learner (one per robot), coordinator.
 
 A node process ends quietly, with status 0, on SIGINT or SIGTERM at any moment of its
 life: :func:`common.run_node` installs handlers that stop its spin loop before ROS starts,

@@ -108,7 +108,8 @@ FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 
 
 def default_fastdds_profile() -> None:
-    """Use :data:`FASTDDS_PROFILE` unless the user gave Fast DDS a profile or another RMW.
+    """
+    Use :data:`FASTDDS_PROFILE` unless the user gave Fast DDS a profile or another RMW.
 
     Fast DDS 2.x reads profiles only from a file named by FASTRTPS_DEFAULT_PROFILES_FILE,
     so the profile is written once to the temporary directory (named by its content).
@@ -157,7 +158,8 @@ def descriptor_for(spec) -> ParameterDescriptor:
 
 
 def declare_from_schema(node: Node, role: str) -> dict[str, Any]:
-    """Declare every parameter of ``role`` with its descriptor; return the typed values.
+    """
+    Declare every parameter of ``role`` with its descriptor; return the typed values.
 
     Overrides are validated by the core schema first (so an integer given for a double is
     the number a user meant, and a bad value is refused with its name), then declared with
@@ -189,7 +191,8 @@ def declare_from_schema(node: Node, role: str) -> dict[str, Any]:
 
 
 def precheck_parameter_files(argv: Sequence[str]) -> None:
-    """Read every ``--params-file`` and ``-p`` of the ROS arguments with the core reader first.
+    """
+    Read every ``--params-file`` and ``-p`` of the ROS arguments with the core reader first.
 
     rcl would refuse a broken file with a long message; this names the file and the
     problem in one line, and catches unknown parameter names before the node starts. It
@@ -255,7 +258,8 @@ def compare_game_parameters(mine: dict[str, Any], theirs_json: str, me: str, the
 
 
 def guarded(node: Node, callback: Callable) -> Callable:
-    """``callback`` that ends quietly when a signal shuts ROS down while it runs.
+    """
+    Wrap ``callback`` so that it ends quietly when a signal shuts ROS down while it runs.
 
     SIGINT/SIGTERM shut the context down at once; a callback that publishes then raises
     (the publisher's context is invalid), and the executor would print that as an error.
@@ -273,7 +277,8 @@ def guarded(node: Node, callback: Callable) -> Callable:
 
 
 def accept_learner_heartbeat(node: Node, msg, robot: int) -> LearnerHeartbeat | None:
-    """Decode a heartbeat heard on robot ``robot``'s topic, or count why it is dropped.
+    """
+    Decode a heartbeat heard on robot ``robot``'s topic, or count why it is dropped.
 
     ``node`` has ``game``, ``dropped_malformed`` and ``dropped_out_of_protocol``; a beat
     that does not decode, or names another robot than its topic's, returns None.
@@ -300,7 +305,8 @@ class GuardedNode(Node):
 
 
 class PeerPresence:
-    """Whether some live writer publishes on a heartbeat topic (QoS liveliness events).
+    """
+    Whether some live writer publishes on a heartbeat topic (QoS liveliness events).
 
     ``alive`` is the number of writers whose liveliness lease has not expired; a writer
     of a SIGKILLed process drops out one lease later. ``on_change(self)`` is called when
@@ -332,7 +338,8 @@ class PeerPresence:
 
 
 def exit_log(node: Node, text: str) -> None:
-    """Log ``text`` while the node shuts down, also after a signal has shut ROS down.
+    """
+    Log ``text`` while the node shuts down, also after a signal has shut ROS down.
 
     Once the context is shut down the ROS logger cannot publish to /rosout (it complains);
     then the line goes to stderr in the same format.
@@ -353,7 +360,7 @@ def refuse(node: Node, error: Exception) -> None:
 
 
 def security_requested() -> str | None:
-    """The DDS security the environment asks for (``ROS_SECURITY_*``), or None."""
+    """Return the DDS security the environment asks for (``ROS_SECURITY_*``), or None."""
     if os.environ.get("ROS_SECURITY_ENABLE", "").strip().lower() != "true":
         return None
     return os.environ.get("ROS_SECURITY_STRATEGY", "Permissive").strip() or "Permissive"
@@ -382,7 +389,8 @@ def _quiet_signals() -> None:
 
 
 def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None = None) -> int:
-    """main() of every node: init, spin until the node is done, shut down, exit code.
+    """
+    Run a node as its main(): init, spin until the node is done, shut down, exit code.
 
     A user mistake (ParameterError) prints one line and exits 2 at once; Ctrl-C and
     SIGTERM stop the spin loop (rclpy's own signal handlers are off) and end the node

@@ -1,4 +1,5 @@
-"""The coordinator node: the referee of the trials and the stopping criterion (Definition 3).
+"""
+The coordinator node: the referee of the trials and the stopping criterion (Definition 3).
 
     ros2 run liapq_ros coordinator --ros-args --params-file game.yaml --params-file coordinator.yaml
 
@@ -111,7 +112,7 @@ class CoordinatorNode(GuardedNode):
         self.get_logger().info(f"waiting for {n} learners and the world ({values['algorithm']})")
 
     def write_trial_record(self, record) -> None:
-        """The referee's record sink: a row of trials.csv (or nothing without output_dir)."""
+        """Return the referee's record sink: a row of trials.csv (or nothing without output_dir)."""
         if self.trials_csv is not None:
             self.trials_csv.write(record)
 
@@ -214,7 +215,7 @@ class CoordinatorNode(GuardedNode):
                                        f"{', '.join(self.missing_peers())} is back")
 
     def on_hello(self, robot: int, instance: int) -> None:
-        """A learner says it is ready: the first one for its robot, a repeat, or a restarted one."""
+        """Return a learner says it is ready: the first one for its robot, a repeat, or a restarted one."""
         known = self.learner_instance.get(robot)
         if known == instance:
             return
@@ -230,7 +231,7 @@ class CoordinatorNode(GuardedNode):
         self.abort_trial(f"robot {robot}'s learner restarted", learner=True)
 
     def abort_trial(self, reason: str, learner: bool) -> None:
-        """A peer restarted: the trial in progress cannot go on; start the next number in its state."""
+        """Return a peer restarted: the trial in progress cannot go on; start the next number in its state."""
         if self.trial == 0 or self.halt_reason is not None:
             return
         if len(self.reports) == self.game.num_robots:
@@ -289,7 +290,8 @@ class CoordinatorNode(GuardedNode):
             self.try_finish()
 
     def policies_for(self, trial: int, final: bool = False) -> list[dict[int, int]] | None:
-        """Every learner's policy tagged with ``trial``, or None while one is missing.
+        """
+        Every learner's policy tagged with ``trial``, or None while one is missing.
 
         At the halt (``final``) a policy tagged 0 is taken too: a learner restarted since
         the last recorded trial has reported nothing, and says so.
@@ -299,7 +301,7 @@ class CoordinatorNode(GuardedNode):
         return [self.policies[j][1] for j in range(self.game.num_robots)]
 
     def robots_without_policy_for(self, trial: int, final: bool = False) -> list[int]:
-        """The robots whose latest policy is not the one :meth:`policies_for` needs."""
+        """Return the robots whose latest policy is not the one :meth:`policies_for` needs."""
         missing = []
         for j in range(self.game.num_robots):
             entry = self.policies.get(j)

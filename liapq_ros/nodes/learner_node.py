@@ -1,4 +1,5 @@
-"""The learner node: one per robot, running IAPQ, LIAPQ or APQ on what the world publishes.
+"""
+The learner node: one per robot, running IAPQ, LIAPQ or APQ on what the world publishes.
 
     ros2 run liapq_ros learner --ros-args -r __ns:=/robot_0 --params-file game.yaml --params-file robot_0.yaml
 
@@ -187,7 +188,7 @@ class LearnerNode(GuardedNode):
         self.game_checked = True
 
     def on_heartbeat(self, msg: Int64MultiArray) -> None:
-        """Heartbeats on this robot's topic: another learner claiming the same robot?"""
+        """Check heartbeats on this robot's topic for another learner claiming the same robot."""
         beat = accept_learner_heartbeat(self, msg, self.robot)
         if beat is None:
             return
@@ -225,7 +226,7 @@ class LearnerNode(GuardedNode):
     # The lock step
     # ----------------------------------------------------------------------------------
     def on_trial_start(self, msg: Int64MultiArray) -> None:
-        """The coordinator's command for a trial: its step 0 will be accepted."""
+        """Return the coordinator's command for a trial: its step 0 will be accepted."""
         try:
             trial, start_state = decode_trial_start(self.game, msg)
         except MalformedMessage:
@@ -301,7 +302,7 @@ class LearnerNode(GuardedNode):
         self.answer(obs)
 
     def keep_early(self, obs: StepObservation) -> None:
-        """A step 0 whose command has not come (yet): kept, the latest trials dropped first."""
+        """Return a step 0 whose command has not come (yet): kept, the latest trials dropped first."""
         self.early[(obs.trial, obs.state)] = obs
         while len(self.early) > MAX_PENDING:
             del self.early[max(self.early)]
@@ -401,7 +402,7 @@ class LearnerNode(GuardedNode):
 
 
 def check_namespace(robot_index: int, namespace: str) -> None:
-    """A learner in namespace ``robot_<k>`` controls robot k: a different robot_index is refused."""
+    """Return a learner in namespace ``robot_<k>`` controls robot k: a different robot_index is refused."""
     match = re.fullmatch(r"/?robot_(\d+)/?", namespace)
     if robot_index >= 0 and match is not None and int(match.group(1)) != robot_index:
         raise ParameterError("robot_index", f"is {robot_index} but the learner runs in namespace {namespace}, "

@@ -1,4 +1,5 @@
-"""The world node: simulates the grid stochastic game in lock step with the learners.
+"""
+The world node: simulates the grid stochastic game in lock step with the learners.
 
     ros2 run liapq_ros world --ros-args --params-file game.yaml
 
