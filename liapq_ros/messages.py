@@ -2,7 +2,7 @@
 The protocol objects of ``liapq_ros.core.protocol`` as standard ROS messages.
 
 Only common_interfaces types are used (an ament_python package cannot generate messages).
-Array layouts are fixed and documented in the README; the one ``layout.dim`` label of each
+Array layouts are fixed and documented in docs/topics.md; the one ``layout.dim`` label of each
 array names its fields so that ``ros2 topic echo`` shows what they are. Decoding checks
 every field and raises :class:`MalformedMessage`, so nodes can drop and count bad input.
 """

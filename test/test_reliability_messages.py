@@ -7,7 +7,7 @@ such message is dropped and counted, and the run is the same as without the inje
 (the in-process engine's run, which the ROS graph reproduces bit for bit).
 
 What the injector does not send, because the protocol cannot tell it from the real thing
-without authentication (README, "Reliability"): observations that are a possible next
+without authentication (docs/reliability.md): observations that are a possible next
 step of the lock step, well-formed actions or reports for the current step from the right
 robot, well-formed heartbeats, commands and halts of the coordinator.
 

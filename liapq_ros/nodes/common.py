@@ -83,7 +83,7 @@ RESEND_AFTER_S = 1.0
 
 
 def default_discovery_range() -> None:
-    """Keep discovery on this machine unless the user chose otherwise (README: multi-machine)."""
+    """Keep discovery on this machine unless the user chose otherwise (docs/reliability.md: several machines)."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 

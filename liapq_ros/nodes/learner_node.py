@@ -10,7 +10,7 @@ evaluation checkpoints and at halt. With ``output_dir`` set it saves its tables 
 ``checkpoint_interval`` trials, at halt and on SIGINT/SIGTERM (atomically); with
 ``resume`` it starts from that file.
 
-It learns only from observations that continue the lock step (README, "Reliability"): a
+It learns only from observations that continue the lock step (docs/reliability.md): a
 new trial's step 0 must be one the coordinator commanded, every later step must start
 where the previous one ended, carry this robot's own action and be a possible outcome of
 the game. Anything else is dropped and counted.
