@@ -26,9 +26,9 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'world = liapq_ros.nodes.world_node:main',
-            'learner = liapq_ros.nodes.learner_node:main',
-            'coordinator = liapq_ros.nodes.coordinator_node:main',
+            'world = liapq_ros.nodes:world',
+            'learner = liapq_ros.nodes:learner',
+            'coordinator = liapq_ros.nodes:coordinator',
             'liapq = liapq_ros.cli:main',
         ],
     },

@@ -58,7 +58,7 @@ class StatusMonitor:
         from diagnostic_msgs.msg import DiagnosticStatus
 
         sys.path.insert(0, str(REPO))
-        from liapq_ros.nodes.common import MONITOR_QOS
+        from liapq_ros.nodes.topics import MONITOR_QOS
         from liapq_ros.observer import BackgroundNode
 
         self.observer = BackgroundNode("soak_monitor")

@@ -20,9 +20,9 @@ from .core.scenario import default_parameter_files, scenario_from_files
 from .launcher import run_graph
 
 
-def node_command(module: str, ros_args: list[str]) -> list[str]:
-    """Return a node process: this interpreter running the node module (no PATH lookup needed)."""
-    return [sys.executable, "-m", f"liapq_ros.nodes.{module}", "--ros-args", *ros_args]
+def node_command(executable: str, ros_args: list[str]) -> list[str]:
+    """Return a node process: this interpreter running node ``executable`` (no PATH lookup needed)."""
+    return [sys.executable, "-m", "liapq_ros.nodes", executable, "--ros-args", *ros_args]
 
 
 def overrides_file(path: Path, overrides: list[tuple[str, object]], num_robots: int, output_dir: str) -> Path:
@@ -54,19 +54,19 @@ def graph_commands(files: list[str], num_robots: int) -> list[tuple[str, list[st
     common = []
     for path in files:
         common += ["--params-file", str(path)]
-    commands = [("world", node_command("world_node", common))]
+    commands = [("world", node_command("world", common))]
     for j in range(num_robots):
-        commands.append((f"robot_{j}/learner", node_command("learner_node", ["-r", f"__ns:=/robot_{j}", *common])))
-    commands.append(("coordinator", node_command("coordinator_node", common)))
+        commands.append((f"robot_{j}/learner", node_command("learner", ["-r", f"__ns:=/robot_{j}", *common])))
+    commands.append(("coordinator", node_command("coordinator", common)))
     return commands
 
 
 def launch_graph(args) -> int:
     """Run the graph for the CLI; validates every parameter before starting a process."""
-    from .cli import _overrides, format_summary
+    from .console import format_summary, parameter_overrides
     from .core.results import SUMMARY_JSON
 
-    overrides = _overrides(args)
+    overrides = parameter_overrides(args)
     files = [str(Path(f).resolve()) for f in args.params_file] or [str(p) for p in default_parameter_files()]
     scenario = scenario_from_files(files, overrides)   # ParameterError -> exit 2, nothing started
     output_dir = args.out or tempfile.mkdtemp(prefix="liapq-launch-")

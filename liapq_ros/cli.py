@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from typing import Sequence
 
+from .console import format_summary, parameter_overrides as _overrides
 from .core.errors import ParameterError
 
 EXIT_USAGE = 2
@@ -57,12 +57,6 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--out", metavar="DIR", default="docs")
     reproduce.add_argument("--quick", action="store_true", help="fewer seeds and smaller budgets")
     return parser
-
-
-def _overrides(args) -> list[tuple[str, object]]:
-    from .core.parameters import parse_set_option
-
-    return [parse_set_option(text) for text in args.set]
 
 
 def _load_scenario(args, extra: Sequence[tuple[str, object]] = ()):
@@ -138,19 +132,6 @@ def cmd_train(args) -> int:
     else:
         print(format_summary(summary.to_json_dict()))
     return 130 if summary.halt_reason == "interrupted" else 0
-
-
-def format_summary(s: dict) -> str:
-    def num(x, digits=5):
-        return "n/a" if x is None else (f"{x:.{digits}f}" if isinstance(x, float) and math.isfinite(x) else str(x))
-
-    lines = [f"algorithm {s['algorithm']}  seed {s['seed']}  halted {s['halted']} ({s['halt_reason']})",
-             f"trials {s['trials']}  iterations {s['iterations']}  wall {s['wall_s']:.1f} s",
-             f"V*(s0) {num(s['v_star_start'])}  V^pi(s0) {num(s['v_pi_start'])}  "
-             f"P(reach terminal) {num(s['reach_probability_pi'], 6)}",
-             f"expected steps: optimum {num(s['expected_steps_star'], 3)}  learned {num(s['expected_steps_pi'], 3)}",
-             f"solved states per robot {s['solved_states']}  known states per robot {s['known_states']}"]
-    return "\n".join(lines)
 
 
 def cmd_launch(args) -> int:

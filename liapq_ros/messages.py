@@ -19,6 +19,10 @@ from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension
 
 from .core.game import NUM_ACTIONS, GridGame
 from .core.protocol import NO_ACTION, NO_STATE, ActionReply, StepObservation, TrialReport
+from .core.referee import HALT_INTERRUPTED, HALT_MAX_ITERATIONS, HALT_MAX_TRIALS, HALT_MAX_WALL_TIME, HALT_SOLVED
+
+#: What ``/coordinator/halt`` may say; anything else is dropped as malformed.
+HALT_REASONS = (HALT_SOLVED, HALT_MAX_TRIALS, HALT_MAX_ITERATIONS, HALT_MAX_WALL_TIME, HALT_INTERRUPTED)
 
 
 class MalformedMessage(ValueError):

@@ -44,7 +44,7 @@ def inject(seconds: float, num_robots: int = 2) -> dict:
 
     from liapq_ros.core.parameters import game_from_parameters, parse_set_option, resolve_node_parameters
     from liapq_ros.messages import decode_step, encode_step
-    from liapq_ros.nodes.common import (GAME_TOPIC, HALT_TOPIC, HEARTBEAT_QOS, LATCHED_QOS, LATCHED_SUB_QOS,
+    from liapq_ros.nodes.topics import (GAME_TOPIC, HALT_TOPIC, HEARTBEAT_QOS, LATCHED_QOS, LATCHED_SUB_QOS,
                                         PROTOCOL_QOS, STEP_TOPIC, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC,
                                         robot_topic)
 
@@ -53,7 +53,7 @@ def inject(seconds: float, num_robots: int = 2) -> dict:
     node = rclpy.create_node("injector")
     from collections import OrderedDict
 
-    from liapq_ros.nodes.common import HALT_REASONS
+    from liapq_ros.messages import HALT_REASONS
 
     real_steps: list = []          # the world's observations, in order
     real_actions: dict[int, object] = {}

@@ -169,7 +169,8 @@ def isolated_env(**extra) -> dict:
 
 
 def node_command(module: str, *ros_args: str) -> list[str]:
-    return [sys.executable, "-m", f"liapq_ros.nodes.{module}", "--ros-args", *ros_args]
+    """Return the command of a node executable (``world``, ``learner``, ``coordinator``; ``_node`` may follow)."""
+    return [sys.executable, "-m", "liapq_ros.nodes", module.removesuffix("_node"), "--ros-args", *ros_args]
 
 
 def run_timed(command: list[str], env: dict, timeout: float = 30) -> tuple[subprocess.CompletedProcess, float]:
@@ -283,7 +284,7 @@ class Monitor:
         from diagnostic_msgs.msg import DiagnosticStatus
         from std_msgs.msg import Float64MultiArray, String
 
-        from liapq_ros.nodes.common import LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS
+        from liapq_ros.nodes.topics import LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS
         from liapq_ros.observer import BackgroundNode
 
         self.observer = BackgroundNode("reliability_monitor")

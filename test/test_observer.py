@@ -12,7 +12,7 @@ pytestmark = pytest.mark.ros
 def test_a_background_node_receives_while_the_caller_waits_and_closes_once(monkeypatch, ros_env):
     from std_msgs.msg import Int64
 
-    from liapq_ros.nodes.common import PROTOCOL_QOS
+    from liapq_ros.nodes.topics import PROTOCOL_QOS
     from liapq_ros.observer import BackgroundNode
 
     env = ros_env

@@ -185,7 +185,7 @@ def _wait_for_coordinator(env, probe):
     """Until the coordinator's latched game parameters can be read (start-up of the coordinator)."""
     from std_msgs.msg import String
 
-    from liapq_ros.nodes.common import GAME_TOPIC, LATCHED_SUB_QOS
+    from liapq_ros.nodes.topics import GAME_TOPIC, LATCHED_SUB_QOS
 
     with probe(env, "game_probe") as (node, executor):
         got = []

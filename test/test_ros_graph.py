@@ -80,7 +80,7 @@ class _Recorder:
         from std_msgs.msg import Bool, Float64MultiArray, Int64MultiArray, String
         from visualization_msgs.msg import MarkerArray
 
-        from liapq_ros.nodes.common import LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS
+        from liapq_ros.nodes.topics import LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS
         from liapq_ros.observer import BackgroundNode
 
         self.observer = BackgroundNode("test_recorder")

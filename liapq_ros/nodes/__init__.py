@@ -1,53 +1,46 @@
 """
 The ROS nodes of the graph: world, learner (one per robot), coordinator.
 
-A node process ends quietly, with status 0, on SIGINT or SIGTERM at any moment of its
-life: :func:`common.run_node` installs handlers that stop its spin loop before ROS starts,
-and before that (Python spends about half a second importing rclpy) the handlers installed
-here end the process at once with status 0 instead of a ``KeyboardInterrupt`` traceback.
-They are installed only in a node process (``--ros-args`` on its command line) and only
-over Python's default (or an inherited "ignore") disposition.
+One node class per file (``world_node.py``, ``learner_node.py``, ``coordinator_node.py``)
+with its ``main()``; what they share is in ``topics.py`` (names and QoS), ``parameters.py``
+(declaring the schema's parameters), ``peers.py`` (heartbeats and liveliness),
+``runtime.py`` (``main()`` of every node), ``signals.py`` and ``dds.py``.
+
+The executables ``world``, ``learner`` and ``coordinator`` are the functions below (also
+``python -m liapq_ros.nodes world|learner|coordinator --ros-args ...``). Each installs the
+early signal handlers of :mod:`.signals` first, before Python spends half a second
+importing rclpy, so a signal at any moment of the start ends the process quietly.
+Importing this package changes nothing.
 """
 
-import signal as _signal
-import sys as _sys
+from __future__ import annotations
 
-_EARLY = {}
+import importlib
+from typing import Sequence
 
-
-def _quiet_exit(signum, frame):  # noqa: ARG001 - signal handler signature
-    # Nothing is set up yet (no ROS context, no file open for writing): leave at once. An
-    # exception here could surface inside an extension module's import as another error.
-    import os
-
-    for stream in (_sys.stdout, _sys.stderr):
-        try:
-            stream.flush()
-        except Exception:  # noqa: BLE001 - exiting anyway
-            pass
-    os._exit(0)
+#: Executable name -> the module of its node.
+EXECUTABLES = {"world": "world_node", "learner": "learner_node", "coordinator": "coordinator_node"}
 
 
-def _install_early_handlers() -> None:
-    import threading
+def run_executable(name: str, args: Sequence[str] | None = None) -> int:
+    """Run node executable ``name``: quiet signals first, then import the node and run it."""
+    from .signals import install_early_handlers
 
-    if "--ros-args" not in _sys.argv or threading.current_thread() is not threading.main_thread():
-        return
-    defaults = {_signal.SIGINT: _signal.default_int_handler, _signal.SIGTERM: _signal.SIG_DFL}
-    for sig, default in defaults.items():
-        # Also over an inherited SIG_IGN (a shell's background job ignores SIGINT): the
-        # handlers of run_node take SIGINT and SIGTERM over anyway before ROS starts.
-        if _signal.getsignal(sig) in (default, _signal.SIG_DFL, _signal.SIG_IGN):
-            _signal.signal(sig, _quiet_exit)
-            _EARLY[sig] = default
+    install_early_handlers()
+    module = importlib.import_module(f"{__name__}.{EXECUTABLES[name]}")
+    return module.main(args)
 
 
-def release_early_handlers() -> None:
-    """Give SIGINT and SIGTERM back to Python's defaults (the caller installs its own next)."""
-    for sig, default in list(_EARLY.items()):
-        if _signal.getsignal(sig) is _quiet_exit:
-            _signal.signal(sig, default)
-        del _EARLY[sig]
+def world(args: Sequence[str] | None = None) -> int:
+    """Run the ``world`` executable."""
+    return run_executable("world", args)
 
 
-_install_early_handlers()
+def learner(args: Sequence[str] | None = None) -> int:
+    """Run the ``learner`` executable."""
+    return run_executable("learner", args)
+
+
+def coordinator(args: Sequence[str] | None = None) -> int:
+    """Run the ``coordinator`` executable."""
+    return run_executable("coordinator", args)

@@ -34,10 +34,11 @@ from ..core.protocol import TrialReport
 from ..core.referee import TrialDecision, TrialReferee
 from ..core.results import TrialsCsvWriter, write_summary
 from ..messages import MalformedMessage, decode_policy, decode_report, decode_world_heartbeat, encode_trial_start
-from .common import (COORDINATOR_STATUS_TOPIC, EXIT_BAD_PARAMETER, EXIT_OK, GAME_TOPIC, HALT_TOPIC, LATCHED_QOS,
-                     LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC,
-                     GuardedNode, PeerPresence, accept_learner_heartbeat, declare_from_schema, exit_log, refuse,
-                     robot_topic, run_node)
+from .parameters import declare_from_schema
+from .peers import PeerPresence, accept_learner_heartbeat
+from .runtime import EXIT_BAD_PARAMETER, EXIT_OK, GuardedNode, exit_log, refuse, run_node
+from .topics import (COORDINATOR_STATUS_TOPIC, GAME_TOPIC, HALT_TOPIC, LATCHED_QOS, LATCHED_SUB_QOS, MONITOR_QOS,
+                     PROTOCOL_QOS, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC, robot_topic)
 
 #: At halt, wait this long for every learner's final policy before evaluating what came.
 FINAL_POLICY_TIMEOUT_S = 30.0

@@ -34,13 +34,14 @@ from ..core.parameters import (LEARNER, game_from_parameters, game_signature, le
 from ..core.protocol import NO_STATE, ActionReply, StepObservation, TrialReport
 from ..core.results import learner_table_path
 from ..core.tables import remove_stale_temporaries, restore_learner, save_learner
-from ..messages import (LearnerHeartbeat, MalformedMessage, decode_step, decode_trial_start, encode_action,
-                        encode_learner_heartbeat, encode_policy, encode_report, new_instance_id,
+from ..messages import (HALT_REASONS, LearnerHeartbeat, MalformedMessage, decode_step, decode_trial_start,
+                        encode_action, encode_learner_heartbeat, encode_policy, encode_report, new_instance_id,
                         next_observation_problem, start_observation_problem)
-from .common import (EXIT_BAD_PARAMETER, EXIT_OK, GAME_TOPIC, HALT_REASONS, HALT_TOPIC, HEARTBEAT_PERIOD_S,
-                     HEARTBEAT_QOS, LATCHED_QOS, MONITOR_QOS, LATCHED_SUB_QOS, PROTOCOL_QOS, STEP_TOPIC,
-                     TRIAL_START_TOPIC, GuardedNode, accept_learner_heartbeat, compare_game_parameters,
-                     declare_from_schema, exit_log, refuse, robot_topic, run_node)
+from .parameters import compare_game_parameters, declare_from_schema
+from .peers import accept_learner_heartbeat
+from .runtime import EXIT_BAD_PARAMETER, EXIT_OK, GuardedNode, exit_log, refuse, run_node
+from .topics import (GAME_TOPIC, HALT_TOPIC, HEARTBEAT_PERIOD_S, HEARTBEAT_QOS, LATCHED_QOS, LATCHED_SUB_QOS,
+                     MONITOR_QOS, PROTOCOL_QOS, STEP_TOPIC, TRIAL_START_TOPIC, robot_topic)
 
 PROGRESS_PERIOD_S = 1.0
 HELLO_PERIOD_S = 0.5

@@ -27,13 +27,14 @@ from ..core.parameters import WORLD, game_from_parameters
 from ..core.protocol import ActionReply, StepObservation
 from ..core.world import WorldSimulation
 from ..markers import world_markers
-from ..messages import (MalformedMessage, WorldHeartbeat, decode_action, decode_trial_start, encode_step,
-                        encode_world_heartbeat, new_instance_id)
-from .common import (EXIT_BAD_PARAMETER, EXIT_OK, GAME_TOPIC, HALT_REASONS, HALT_TOPIC, HEARTBEAT_PERIOD_S,
-                     HEARTBEAT_QOS, LATCHED_QOS, MARKERS_TOPIC, MONITOR_QOS, PROTOCOL_QOS, RESEND_AFTER_S,
-                     LATCHED_SUB_QOS, STEP_TOPIC, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC, WORLD_STATUS_TOPIC,
-                     GuardedNode, PeerPresence, accept_learner_heartbeat, compare_game_parameters,
-                     declare_from_schema, exit_log, refuse, robot_topic, run_node)
+from ..messages import (HALT_REASONS, MalformedMessage, WorldHeartbeat, decode_action, decode_trial_start,
+                        encode_step, encode_world_heartbeat, new_instance_id)
+from .parameters import compare_game_parameters, declare_from_schema
+from .peers import PeerPresence, accept_learner_heartbeat
+from .runtime import EXIT_BAD_PARAMETER, EXIT_OK, GuardedNode, exit_log, refuse, run_node
+from .topics import (GAME_TOPIC, HALT_TOPIC, HEARTBEAT_PERIOD_S, HEARTBEAT_QOS, LATCHED_QOS, LATCHED_SUB_QOS,
+                     MARKERS_TOPIC, MONITOR_QOS, PROTOCOL_QOS, RESEND_AFTER_S, STEP_TOPIC, TRIAL_START_TOPIC,
+                     WORLD_HEARTBEAT_TOPIC, WORLD_STATUS_TOPIC, robot_topic)
 
 MARKER_PERIOD_S = 0.2
 STATUS_PERIOD_S = 1.0

@@ -1,0 +1,139 @@
+"""
+A node process from start to exit: ``main()`` of every node, exit codes, quiet endings.
+
+:func:`run_node` sets the DDS environment up, checks the parameter files, takes SIGINT
+and SIGTERM over from the early handlers (:mod:`liapq_ros.nodes.signals`), starts ROS,
+spins the node until it is done, and shuts down: status 0 at a halt or on a signal, 2 on
+a configuration mistake (one line, no traceback), 1 when ROS cannot start.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from typing import Callable, Sequence
+
+from rclpy.node import Node
+
+from ..core.errors import ParameterError
+from . import signals
+from .dds import default_discovery_range, default_fastdds_profile, ros_start_error
+from .parameters import precheck_parameter_files
+
+EXIT_OK, EXIT_ERROR, EXIT_BAD_PARAMETER = 0, 1, 2
+#: The spin loop wakes at least this often, to see a stop request or the node's end.
+SPIN_TIMEOUT_S = 0.1
+
+
+def guarded(node: Node, callback: Callable) -> Callable:
+    """
+    Wrap ``callback`` so that it ends quietly when a signal shuts ROS down while it runs.
+
+    SIGINT/SIGTERM shut the context down at once; a callback that publishes then raises
+    (the publisher's context is invalid), and the executor would print that as an error.
+    The node is ending anyway, so the exception is dropped; with ROS up it propagates.
+    """
+    def run(*args):
+        try:
+            return callback(*args)
+        except Exception as exc:
+            # rcl invalidates the context before rclpy's ok() says so: "... context is invalid".
+            if node.context.ok() and "context is invalid" not in str(exc):
+                raise
+            return None
+    return run
+
+
+class GuardedNode(Node):
+    """A node whose subscription and timer callbacks are :func:`guarded`."""
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        return super().create_subscription(msg_type, topic, guarded(self, callback), qos_profile, **kwargs)
+
+    def create_timer(self, timer_period_sec, callback, *args, **kwargs):
+        return super().create_timer(timer_period_sec, guarded(self, callback), *args, **kwargs)
+
+
+def exit_log(node: Node, text: str) -> None:
+    """
+    Log ``text`` while the node shuts down, also after a signal has shut ROS down.
+
+    Once the context is shut down the ROS logger cannot publish to /rosout (it complains);
+    then the line goes to stderr in the same format.
+    """
+    if node.context.ok():
+        node.get_logger().info(text)
+    else:
+        import time
+
+        print(f"[INFO] [{time.time():.9f}] [{node.get_logger().name}]: {text}", file=sys.stderr, flush=True)
+
+
+def refuse(node: Node, error: Exception) -> None:
+    """Stop ``node`` on a configuration mistake found at run time: one line, exit status 2."""
+    print(f"[{node.get_fully_qualified_name()}] error: {error}", file=sys.stderr, flush=True)
+    node.exit_code = EXIT_BAD_PARAMETER
+    node.done = True
+
+
+def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None = None) -> int:
+    """
+    Run a node as its main(): init, spin until the node is done, shut down, exit code.
+
+    A user mistake (ParameterError) prints one line and exits 2 at once; Ctrl-C and
+    SIGTERM stop the spin loop (rclpy's own signal handlers are off) and end the node
+    cleanly with 0 after its ``shutdown_hook``.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.experimental import EventsExecutor
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    argv = list(sys.argv if argv is None else argv)
+    default_discovery_range()
+    default_fastdds_profile()
+    node = None
+    code = EXIT_OK
+    try:
+        precheck_parameter_files(argv)
+        from rclpy.signals import SignalHandlerOptions
+
+        # Our own handlers only ask the loop below to stop (rclpy's are off); the loop wakes
+        # every SPIN_TIMEOUT_S, so the node ends promptly.
+        stop_requested: list[int] = []
+        signals.stop_on_signals(stop_requested)
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+        node = make_node(argv)
+        # The events executor turns a lock-step round around 2-4 times faster than the
+        # SingleThreadedExecutor here (benchmarks/bench_ros_lockstep_baseline.py). It must
+        # always be spun with a finite timeout: without one it cannot be interrupted.
+        executor = EventsExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not node.done and not stop_requested:
+            try:
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            except Exception:
+                if rclpy.ok():
+                    raise
+                break   # the context was shut down (signal) while a callback was running
+        code = node.exit_code
+    except ParameterError as exc:
+        print(f"[{os.path.basename(argv[0])}] error: {exc}", file=sys.stderr, flush=True)
+        code = EXIT_BAD_PARAMETER
+    except _rclpy.RCLError as exc:
+        # rcl refused to start (a parameter file it cannot parse, security it cannot provide).
+        print(f"[{os.path.basename(argv[0])}] error: {ros_start_error(exc)}", file=sys.stderr, flush=True)
+        code = EXIT_ERROR
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = EXIT_OK
+    finally:
+        signals.ignore_further_signals()
+        if node is not None:
+            try:
+                node.shutdown_hook()
+            except Exception as exc:  # noqa: BLE001 - report, never hide the exit
+                print(f"error while shutting down: {exc}", file=sys.stderr, flush=True)
+                code = code or EXIT_ERROR
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
