@@ -28,6 +28,8 @@ import rosgraph_util
 def pytest_configure(config):
     config.addinivalue_line("markers", "ros: starts processes (ROS nodes, liapq, colcon, workers) or an rclpy "
                                        "context; deselect with -m 'not ros'")
+    for name in ("linter", "flake8", "pep257"):     # ament_lint's own markers
+        config.addinivalue_line("markers", f"{name}: an ament linter")
 
 
 def _require_ros_marker(request) -> None:

@@ -44,9 +44,7 @@ from .game import NUM_ACTIONS, GridGame
 from .protocol import NO_ACTION, NO_STATE, ActionReply, StepObservation, TrialReport
 from .relaxation import learn_relaxation, solve_relaxation
 from .schedules import SearchThenConverge
-
-ALGORITHMS = ("iapq", "liapq", "apq")
-RELAXATIONS = ("value_iteration", "q_learning")
+from .schema import ALGORITHMS, RELAXATIONS, SPECS  # noqa: F401 - the choices, named by the schema
 
 
 @dataclass(frozen=True)
@@ -68,21 +66,20 @@ class LearnerConfig:
     seed: int = 0
 
     def validate(self, num_robots: int) -> None:
+        """Refuse a value the parameter schema does not allow (``liapq_ros.core.schema``).
+
+        Every field but ``robot_index`` is checked against its parameter's type and range
+        in the schema, so the two cannot differ; ``robot_index`` must name one of the
+        ``num_robots`` robots, and ``sample_size`` cannot exceed ``memory``.
+        """
         if not (0 <= self.robot_index < num_robots):
             raise ParameterError("robot_index", f"must be in [0, {num_robots - 1}] for {num_robots} robots, "
-                             f"got {self.robot_index}")
-        if self.algorithm not in ALGORITHMS:
-            raise ParameterError("algorithm", f"must be one of {', '.join(ALGORITHMS)}, got {self.algorithm!r}")
-        if self.relaxation not in RELAXATIONS:
-            raise ParameterError("relaxation", f"must be one of {', '.join(RELAXATIONS)}, got {self.relaxation!r}")
-        if not (self.epsilon > 0.0):
-            raise ParameterError("epsilon", f"must be > 0, got {self.epsilon}")
-        if not (0.0 < self.delta <= 1.0):
-            raise ParameterError("delta", f"must be in (0, 1], got {self.delta}")
-        if not (0.0 < self.smoothing < 1.0):
-            raise ParameterError("smoothing", f"must be in (0, 1), got {self.smoothing}")
-        if self.relaxation_episodes < 1:
-            raise ParameterError("relaxation_episodes", f"must be >= 1, got {self.relaxation_episodes}")
+                                                f"got {self.robot_index}")
+        for name in self.__dataclass_fields__:
+            if name != "robot_index":
+                SPECS[name].coerce(getattr(self, name))
+        if self.sample_size > self.memory:
+            raise ParameterError("sample_size", f"must be at most memory={self.memory}, got {self.sample_size}")
 
 
 class StateRecord:

@@ -21,6 +21,7 @@ trial in progress; the next trial gets the next number and the same start state.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 
@@ -53,7 +54,7 @@ class CoordinatorNode(GuardedNode):
 
     def __init__(self):
         super().__init__("coordinator")
-        values = declare_from_schema(self, COORDINATOR)
+        values = declare_from_schema(self, COORDINATOR, self.on_parameter_change)
         self.values = values
         self.game = game_from_parameters(values)
         self.output_dir = values["output_dir"]
@@ -111,6 +112,12 @@ class CoordinatorNode(GuardedNode):
                 raise ParameterError("output_dir", f"cannot write results to {self.output_dir!r}: "
                                                    f"{exc.strerror or exc}") from None
         self.get_logger().info(f"waiting for {n} learners and the world ({values['algorithm']})")
+
+    def on_parameter_change(self, name: str, value) -> None:
+        """Apply a live-tunable parameter (the schema's ``read_only=False`` ones)."""
+        if name == "max_trials":
+            self.referee.budget = dataclasses.replace(self.referee.budget, max_trials=value)
+            self.get_logger().info(f"max_trials is now {value}")
 
     def write_trial_record(self, record) -> None:
         """Return the referee's record sink: a row of trials.csv (or nothing without output_dir)."""

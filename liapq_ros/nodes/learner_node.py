@@ -56,7 +56,7 @@ class LearnerNode(GuardedNode):
 
     def __init__(self):
         super().__init__("learner")
-        values = declare_from_schema(self, LEARNER)
+        values = declare_from_schema(self, LEARNER, self.on_parameter_change)
         self.values = values
         self.robot = robot_index_of(values, self.get_namespace())
         check_namespace(values["robot_index"], self.get_namespace())
@@ -149,6 +149,12 @@ class LearnerNode(GuardedNode):
         if isinstance(learner, LabeledAdaptivePlayQLearner) and learner.num_solved:
             learner.forget_labels()
             self.get_logger().info("solved labels dropped: the other robots learned on meanwhile")
+
+    def on_parameter_change(self, name: str, value) -> None:
+        """Apply a live-tunable parameter (the schema's ``read_only=False`` ones)."""
+        if name == "checkpoint_interval":
+            self.checkpoint_interval = value
+            self.get_logger().info(f"checkpoint_interval is now {value}")
 
     def on_partner_heartbeat(self, robot: int, msg: Int64MultiArray) -> None:
         """Another robot's learner: when a new process takes over, this one's labels go."""

@@ -9,13 +9,14 @@ a node's parameters (docs/parameters.md).
 from __future__ import annotations
 
 import json
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from ..core.errors import ParameterError
-from ..core.parameters import SPECS, load_parameter_file, resolve_node_parameters, specs_for
+from ..core.parameters import SPECS, load_parameter_file, specs_for
 from ..messages import MalformedMessage
 
 #: Parameters rclpy itself may receive; never refused as unknown.
@@ -23,6 +24,7 @@ ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")
 
 
 def descriptor_for(spec) -> ParameterDescriptor:
+    """Return the ROS descriptor of ``spec``: type, description, range or choices, read-only."""
     from rcl_interfaces.msg import ParameterType
 
     types = {"int": ParameterType.PARAMETER_INTEGER, "double": ParameterType.PARAMETER_DOUBLE,
@@ -44,37 +46,81 @@ def descriptor_for(spec) -> ParameterDescriptor:
     return descriptor
 
 
-def declare_from_schema(node: Node, role: str) -> dict[str, Any]:
+def declare_from_schema(node: Node, role: str,
+                        on_change: Callable[[str, Any], None] | None = None) -> dict[str, Any]:
     """
-    Declare every parameter of ``role`` with its descriptor; return the typed values.
+    Declare every parameter of ``role`` from the schema; return their values, read from ROS.
 
-    Overrides are validated by the core schema first (so an integer given for a double is
-    the number a user meant, and a bad value is refused with its name), then declared with
-    the validated value. Names no node of this package knows are refused.
+    The values come from the node's parameter files and ``-p`` arguments as rcl read them
+    (checked first by :func:`precheck_parameter_files`), else the schema's defaults. Every
+    parameter is read-only (ROS refuses a set with its reason) except the live-tunable
+    ones: a set of one of those is checked against the schema and then ``on_change(name,
+    value)`` applies it.
     """
-    from rclpy.parameter import Parameter
+    specs = specs_for(role)
+    for spec in specs:
+        _declare(node, spec)
+    values = {spec.name: _python_value(spec, node.get_parameter(spec.name).value) for spec in specs}
+    live = {spec.name: spec for spec in specs if not spec.read_only}
 
-    overrides = getattr(node, "_parameter_overrides", {})
-    raw = {}
-    for name, param in overrides.items():
-        if name in ROS_OWN_PARAMETERS or name.startswith("qos_overrides."):
-            continue
-        value = param.value
-        if value is None and name in SPECS and SPECS[name].type == "int_array":
-            value = []      # rcl reads an empty YAML list as "not set"
-        raw[name] = value
-    values = resolve_node_parameters(role, raw)
-    for spec in specs_for(role):
-        value = values[spec.name]
-        if spec.type == "int_array":
-            value = [int(v) for v in value]
-        if value == []:
-            # rclpy would infer BYTE_ARRAY from an empty list: declare the type, unset.
-            node.declare_parameter(spec.name, Parameter.Type.INTEGER_ARRAY, descriptor_for(spec),
-                                   ignore_override=True)
-        else:
-            node.declare_parameter(spec.name, value, descriptor_for(spec), ignore_override=True)
+    def check(parameters) -> SetParametersResult:
+        for parameter in parameters:
+            if parameter.name in live:
+                try:
+                    live[parameter.name].coerce(_python_value(live[parameter.name], parameter.value))
+                except ParameterError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def apply(parameters) -> None:
+        for parameter in parameters:
+            if parameter.name in live and on_change is not None:
+                on_change(parameter.name, _python_value(live[parameter.name], parameter.value))
+
+    node.add_on_set_parameters_callback(check)
+    node.add_post_set_parameters_callback(apply)
     return values
+
+
+def _python_value(spec, value: Any) -> Any:
+    """Return a value rclpy gives as the schema's Python type (an int array as a list)."""
+    return [int(v) for v in value] if spec.type == "int_array" else value
+
+
+def _declare(node: Node, spec) -> None:
+    """
+    Declare ``spec`` with its descriptor and the value given to the node (or the default).
+
+    Workaround for rcl's type handling, the only place that needs one. rcl types a YAML
+    value by how it is written, and rclpy declares statically typed parameters: so
+    ``epsilon: 1`` is an INTEGER that a DOUBLE declaration refuses, and ``obstacles: []``
+    reaches the node with no type at all (NOT_SET), which a typed declaration keeps as
+    "not set", and then rclpy answers every get-parameters request that names it with
+    nothing (``ros2 param dump`` shows ``{}``). For doubles and integer arrays the value
+    rcl read is taken by a dynamically typed probe, turned into the schema's type, and the
+    parameter declared again with it; other types are declared directly (rclpy applies
+    the given value itself). rclpy cannot declare an empty typed array with its value, so
+    that one is declared unset, set, and made read-only after.
+    """
+    descriptor = descriptor_for(spec)
+    if spec.type not in ("double", "int_array"):
+        node.declare_parameter(spec.name, spec.default, descriptor)
+        return
+    probe = node.declare_parameter(spec.name, spec.default, ParameterDescriptor(dynamic_typing=True))
+    given = probe.value
+    node.undeclare_parameter(spec.name)
+    if given is None:               # an empty YAML list: rcl gives it no type
+        given = []
+    value = spec.coerce(_python_value(spec, given) if spec.type == "int_array" else given)
+    if value != []:
+        node.declare_parameter(spec.name, value, descriptor, ignore_override=True)
+        return
+    writable = descriptor_for(spec)
+    writable.read_only = False
+    node.declare_parameter(spec.name, Parameter.Type.INTEGER_ARRAY, writable, ignore_override=True)
+    node.set_parameters([Parameter(spec.name, Parameter.Type.INTEGER_ARRAY, [])])
+    if descriptor.read_only:
+        node.set_descriptor(spec.name, descriptor)
 
 
 def precheck_parameter_files(argv: Sequence[str]) -> None:
