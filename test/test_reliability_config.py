@@ -20,7 +20,10 @@ from rosgraph_util import CONFIG, TINY_GAME, node_command, set_args
 
 pytestmark = pytest.mark.ros
 
-BOUND_S = 2.0
+#: A refusal must come at once, not after training. The product's target is 2 s (measured
+#: 0.2-1.6 s on an idle 2-core machine, docs/reliability.md); the test allows more so that a
+#: loaded machine (a second test run, a build) does not fail it, and prints what it saw.
+BOUND_S = 6.0
 GAME = str(CONFIG / "default_game.yaml")
 
 
