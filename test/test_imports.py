@@ -105,6 +105,14 @@ def test_the_core_imports_nothing_of_ros_and_nothing_above_it():
                 assert name.startswith("liapq_ros.core"), (path.name, name)
 
 
+def test_the_protocol_imports_nothing_of_ros_and_only_the_core():
+    for path in (PACKAGE / "lockstep").rglob("*.py"):
+        for name in _imports(path):
+            assert name.split(".")[0] not in ROS_MODULES, (path.name, name)
+            if name.startswith("liapq_ros."):
+                assert name.startswith(("liapq_ros.core", "liapq_ros.lockstep")), (path.name, name)
+
+
 def test_importing_the_nodes_installs_no_signal_handler(monkeypatch):
     import importlib
 

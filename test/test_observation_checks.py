@@ -15,7 +15,7 @@ from liapq_ros.core.game import GridGame
 from liapq_ros.core.parameters import parse_set_option
 from liapq_ros.core.protocol import NO_ACTION, ActionReply, StepObservation
 from liapq_ros.core.world import WorldSimulation
-from liapq_ros.messages import is_possible_outcome, next_observation_problem, start_observation_problem
+from liapq_ros.lockstep.checks import is_possible_outcome, next_observation_problem, start_observation_problem
 
 
 def _tiny_game() -> GridGame:

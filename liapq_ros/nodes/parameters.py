@@ -8,7 +8,6 @@ a node's parameters (docs/parameters.md).
 
 from __future__ import annotations
 
-import json
 from typing import Any, Callable, Sequence
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
@@ -17,7 +16,6 @@ from rclpy.parameter import Parameter
 
 from ..core.errors import ParameterError
 from ..core.parameters import SPECS, load_parameter_file, specs_for
-from ..messages import MalformedMessage
 
 #: Parameters rclpy itself may receive; never refused as unknown.
 ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")
@@ -164,27 +162,3 @@ def _precheck_value(name: str, value: Any, where: str) -> None:
     if value is None and spec.type == "int_array":
         return          # an empty YAML list
     spec.coerce(value)
-
-
-def game_parameters_json(values: dict[str, Any]) -> str:
-    from ..core.parameters import game_signature
-
-    return json.dumps(game_signature(values), sort_keys=True)
-
-
-def compare_game_parameters(mine: dict[str, Any], theirs_json: str, me: str, them: str) -> None:
-    """Refuse to run a game different from the coordinator's (checked before the first step)."""
-    from ..core.parameters import game_signature
-
-    try:
-        theirs = json.loads(theirs_json)
-    except ValueError:
-        raise MalformedMessage("game parameters are not JSON") from None
-    if not isinstance(theirs, dict):
-        raise MalformedMessage("game parameters are not a JSON object")
-    for name, value in game_signature(mine).items():
-        if name not in theirs:
-            raise ParameterError(name, f"{them} does not publish it; nodes of different versions?")
-        if theirs[name] != value:
-            raise ParameterError(name, f"{me} has {value!r} but {them} has {theirs[name]!r}; the game "
-                                       "parameters must be the same for every node")

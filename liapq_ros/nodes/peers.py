@@ -6,25 +6,21 @@ from typing import Callable
 
 from rclpy.node import Node
 
-from ..messages import LearnerHeartbeat, MalformedMessage, decode_learner_heartbeat
+from ..messages import LearnerHeartbeat, decode_learner_heartbeat
 from .runtime import guarded
 from .topics import HEARTBEAT_QOS
 
 
-def accept_learner_heartbeat(node: Node, msg, robot: int) -> LearnerHeartbeat | None:
+def accept_learner_heartbeat(node, msg, robot: int) -> LearnerHeartbeat | None:
     """
     Decode a heartbeat heard on robot ``robot``'s topic, or count why it is dropped.
 
-    ``node`` has ``game``, ``dropped_malformed`` and ``dropped_out_of_protocol``; a beat
-    that does not decode, or names another robot than its topic's, returns None.
+    ``node`` is a :class:`~.base.ProtocolNode` with a ``game``; a beat that does not
+    decode, or names another robot than its topic's, returns None.
     """
-    try:
-        beat = decode_learner_heartbeat(node.game, msg)
-    except MalformedMessage:
-        node.dropped_malformed += 1
-        return None
-    if beat.robot != robot:
-        node.dropped_out_of_protocol += 1
+    beat = node.decoded(decode_learner_heartbeat, node.game, msg)
+    if beat is not None and beat.robot != robot:
+        node.drops.drop_out_of_protocol("another robot's heartbeat")
         return None
     return beat
 
@@ -51,7 +47,13 @@ class PeerPresence:
 
     @property
     def present(self) -> bool:
+        """Tell whether a writer on the topic is alive now."""
         return self.alive > 0
+
+    @property
+    def lost(self) -> bool:
+        """Tell whether a writer was alive and none is any more."""
+        return self.seen and not self.present
 
     def _on_liveliness(self, info) -> None:
         was = self.present

@@ -1,0 +1,112 @@
+"""
+What a node can check of a message without authentication, and the game every node must share.
+
+The world is not authenticated (this ROS build has no DDS security): a learner accepts an
+observation only if it can be what the world sends, a possible outcome of the game that
+continues the lock step (docs/reliability.md, "Bad messages").
+"""
+
+from __future__ import annotations
+
+import json
+from itertools import product
+from typing import Any, Mapping, Sequence
+
+from ..core.errors import ParameterError
+from ..core.game import GridGame
+from ..core.protocol import StepObservation
+from ..core.referee import HALT_INTERRUPTED, HALT_MAX_ITERATIONS, HALT_MAX_TRIALS, HALT_MAX_WALL_TIME, HALT_SOLVED
+from ..core.parameters import game_signature
+
+#: What ``/coordinator/halt`` may say; anything else is dropped as malformed.
+HALT_REASONS = (HALT_SOLVED, HALT_MAX_TRIALS, HALT_MAX_ITERATIONS, HALT_MAX_WALL_TIME, HALT_INTERRUPTED)
+
+
+class MalformedMessage(ValueError):
+    """A message that does not follow the protocol (wrong size, out-of-range field, NaN)."""
+
+
+def start_observation_problem(game: GridGame, obs: StepObservation) -> str | None:
+    """Why ``obs`` (step 0 of a trial) cannot be what the world sends, or None."""
+    if obs.step != 0:
+        return "not step 0"
+    if obs.has_transition or obs.next_state != obs.state:
+        return "step 0 carries a transition"
+    if any(r != 0.0 for r in obs.rewards):
+        return "step 0 has rewards"
+    if obs.trial_end != obs.terminal:
+        return "step 0 ends the trial without starting in the terminal state"
+    return None
+
+
+def next_observation_problem(game: GridGame, max_trial_steps: int, obs: StepObservation,
+                             previous: StepObservation, robot: int, my_action: int,
+                             my_in_solved_state: bool) -> str | None:
+    """
+    Why ``obs`` cannot follow ``previous`` given this learner's reply, or None.
+
+    ``obs`` must continue the lock step: the same trial, the next step, starting where
+    ``previous`` ended, with the action this learner sent, and an outcome the game can
+    produce (a possible next state with its exact rewards). A message that passes is
+    indistinguishable from the world's own: without DDS security the topic is not
+    authenticated.
+    """
+    if obs.trial != previous.trial or obs.step != previous.step + 1:
+        return "not the next step of the trial"
+    if obs.state != previous.next_state:
+        return "does not start where the previous step ended"
+    if not obs.has_transition:
+        # The world stops a trial without a move only when every learner stands in a state it solved.
+        if not my_in_solved_state:
+            return "a solved stop although this learner did not say its state is solved"
+        if obs.next_state != obs.state or any(r != 0.0 for r in obs.rewards) or obs.terminal or not obs.trial_end:
+            return "a solved stop must keep the state, pay nothing and end the trial"
+        return None
+    actions = game.decode_action(obs.joint_action)
+    if actions[robot] != my_action:
+        return f"carries action {actions[robot]} for this robot, which sent {my_action}"
+    if not is_possible_outcome(game, obs.state, actions, obs.next_state, obs.rewards):
+        return "the next state and rewards are not a possible outcome of the joint action"
+    if obs.trial_end != (obs.terminal or obs.step >= max_trial_steps):
+        return "trial_end does not follow from the terminal state and max_trial_steps"
+    return None
+
+
+def is_possible_outcome(game: GridGame, state: int, actions: Sequence[int], next_state: int,
+                        rewards: Sequence[float]) -> bool:
+    """Whether some success/failure of the robots' moves gives exactly ``next_state`` and ``rewards``."""
+    rewards = tuple(rewards)
+    can_fail = game.success_probability < 1.0
+    for successes in product((True, False) if can_fail else (True,), repeat=game.num_robots):
+        nxt, paid = game.outcome(state, actions, successes)
+        if nxt == next_state and tuple(paid) == rewards:
+            return True
+    return False
+
+
+def protocol_parameters_json(values: Mapping[str, Any]) -> str:
+    """Return what the coordinator publishes on ``/coordinator/game_parameters``."""
+    return json.dumps(dict(game_signature(values), evaluation_interval=values["evaluation_interval"]),
+                      sort_keys=True)
+
+
+def compare_game_parameters(mine: Mapping[str, Any], theirs_json: str, me: str, them: str) -> dict[str, Any]:
+    """
+    Return the coordinator's parameters, or refuse to run a game different from its game.
+
+    :class:`MalformedMessage` for what is not a JSON object; :class:`ParameterError` (the
+    node stops with status 2) naming the first parameter that differs.
+    """
+    try:
+        theirs = json.loads(theirs_json)
+    except ValueError:
+        raise MalformedMessage("game parameters are not JSON") from None
+    if not isinstance(theirs, dict):
+        raise MalformedMessage("game parameters are not a JSON object")
+    for name, value in game_signature(mine).items():
+        if name not in theirs:
+            raise ParameterError(name, f"{them} does not publish it; nodes of different versions?")
+        if theirs[name] != value:
+            raise ParameterError(name, f"{me} has {value!r} but {them} has {theirs[name]!r}; the game "
+                                       "parameters must be the same for every node")
+    return theirs

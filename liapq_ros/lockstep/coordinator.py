@@ -1,0 +1,340 @@
+"""The coordinator's side of the lock step: trial 1, each trial's decision, aborts, the halt."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+from ..core.engine import optimum_if_feasible
+from ..core.errors import ParameterError
+from ..core.game import GridGame
+from ..core.protocol import TrialReport
+from ..core.referee import HALT_MAX_WALL_TIME, RunSummary, TrialDecision, TrialReferee
+from .drops import Drops
+from .world import Log, no_log
+
+#: At halt, wait this long for every learner's final policy before evaluating what came.
+FINAL_POLICY_TIMEOUT_S = 30.0
+#: Two processes heartbeating for one robot this long (each within ALIVE_WITHIN_S) are two
+#: learners claiming it; a restarted learner's predecessor stops heartbeating at once.
+DUPLICATE_AFTER_S = 3.0
+ALIVE_WITHIN_S = 1.0
+#: A learner process not heard for this long is forgotten (its instance id).
+FORGET_INSTANCE_AFTER_S = 30.0
+#: The wall-time budget halts a run whose trial never ends this long after it ran out.
+WALL_TIME_GRACE_S = 5.0
+
+
+class CoordinatorPhase(enum.Enum):
+    """Where the coordinator is in the protocol."""
+
+    WAITING_FOR_PEERS = "waiting_for_peers"     # before trial 1: every learner's hello, the world
+    IN_TRIAL = "in_trial"                       # collecting the reports of the trial in progress
+    DECIDING_WHEN_BACK = "deciding_when_back"   # every report is in; a peer is missing
+    EVALUATING = "evaluating"                   # an evaluation checkpoint waits for the learners' policies
+    HALTING = "halting"                         # halted; waiting for the final policies
+    DONE = "done"
+
+
+@dataclass(frozen=True)
+class StartTrial:
+    """Publish the command of ``trial`` in ``start_state``."""
+
+    trial: int
+    start_state: int
+
+
+@dataclass(frozen=True)
+class Halt:
+    """Publish the halt."""
+
+    reason: str
+
+
+@dataclass(frozen=True)
+class Finish:
+    """The run is over: write the results, then end."""
+
+    summary: RunSummary
+
+
+class CoordinatorProtocol:
+    """
+    What the coordinator accepts, decides and commands.
+
+    * A report only from robot j on robot j's topic, from the learner process it knows
+      (``instance``), the first for the trial in progress; a hello only from a process that
+      also heartbeats (a report from an unknown process that heartbeats is its hello).
+    * With every report of a trial in and every peer alive: the referee decides (halt, an
+      evaluation first, or the next trial); with a peer missing, the decision waits.
+    * A peer that comes back as a new process aborts the trial in progress: the next trial
+      number starts in the same start state.
+    * No halt while a peer is missing (also not by the wall-time budget).
+
+    Each event returns the list of outputs (:class:`StartTrial`, :class:`Halt`,
+    :class:`Finish`) for the node to carry out. ``missing`` and ``all_present`` are the
+    transport's view of the peers' liveliness (:meth:`on_presence`).
+    """
+
+    def __init__(self, game: GridGame, referee: TrialReferee, values: Mapping[str, Any], drops: Drops | None = None,
+                 log: Log = no_log):
+        self.game = game
+        self.referee = referee
+        self.values = values
+        self.drops = drops if drops is not None else Drops()
+        self.log = log
+        n = game.num_robots
+        self.learner_instance: dict[int, int] = {}     # robot -> the learner process taking part
+        self.beats: list[dict[int, list[float]]] = [{} for _ in range(n)]   # instance -> [first, last] heard
+        self.world_instance: int | None = None
+        self.trial = 0                                  # the trial in progress (0: not started)
+        self.reports: dict[int, TrialReport] = {}
+        self.pending_end = False
+        self.last_reports: list[TrialReport] = []
+        self.policies: dict[int, tuple[int, dict[int, int]]] = {}
+        self.awaiting_policies_for: int | None = None
+        self.next_decision: TrialDecision | None = None
+        self.halt_reason: str | None = None
+        self.halt_time = 0.0
+        self.start_time: float | None = None
+        self.wall_s = 0.0
+        self.aborted_trials = 0
+        self.missing: list[str] = []
+        self.all_present = False
+        self.done = False
+        self.final_policies_missing: list[int] = []
+
+    @property
+    def phase(self) -> CoordinatorPhase:
+        """Return the coordinator's phase."""
+        if self.done:
+            return CoordinatorPhase.DONE
+        if self.halt_reason is not None:
+            return CoordinatorPhase.HALTING
+        if self.trial == 0:
+            return CoordinatorPhase.WAITING_FOR_PEERS
+        if self.awaiting_policies_for is not None:
+            return CoordinatorPhase.EVALUATING
+        return CoordinatorPhase.DECIDING_WHEN_BACK if self.pending_end else CoordinatorPhase.IN_TRIAL
+
+    # ----------------------------------------------------------------------------------
+    # Peers: presence (liveliness), identity (instance ids)
+    # ----------------------------------------------------------------------------------
+    def on_presence(self, missing: Sequence[str], all_present: bool, now: float) -> list:
+        """Follow the peers' liveliness: ``missing`` were alive and are not any more."""
+        for name in missing:
+            if name not in self.missing:
+                self.log("warning", f"{name} missing (liveliness lost); no halt while it is")
+        for name in self.missing:
+            if name not in missing:
+                self.log("info", f"{name} is back")
+        self.missing, self.all_present = list(missing), all_present
+        if self.pending_end and all_present:
+            self.pending_end = False
+            return self._end_of_trial(now)
+        return []
+
+    def on_learner_heartbeat(self, robot: int, instance: int, now: float) -> None:
+        """Note that learner process ``instance`` of robot ``robot`` is alive."""
+        seen = self.beats[robot].setdefault(instance, [now, now])
+        seen[1] = now
+
+    def on_world_heartbeat(self, instance: int, now: float) -> list:
+        """Follow the world's process: a new one (a restart) aborts the trial in progress."""
+        if self.world_instance is None:
+            self.world_instance = instance
+            return []
+        if instance == self.world_instance:
+            return []
+        self.log("warning", f"the world restarted (instance {instance})")
+        self.world_instance = instance
+        return self._abort_trial("the world restarted", learner=False)
+
+    def check_duplicates(self, now: float) -> None:
+        """Refuse to run (:class:`ParameterError`) while two learners heartbeat for one robot."""
+        for robot, beats in enumerate(self.beats):
+            for instance in [i for i, (_, last) in beats.items() if now - last > FORGET_INSTANCE_AFTER_S]:
+                del beats[instance]
+            alive = [i for i, (first, last) in beats.items() if now - last < ALIVE_WITHIN_S]
+            if len(alive) >= 2 and all(now - beats[i][0] > DUPLICATE_AFTER_S for i in alive):
+                raise ParameterError("robot_index", f"robot {robot} is claimed by {len(alive)} learners at once "
+                                                    f"(instances {', '.join(map(str, sorted(alive)))}); every "
+                                                    "learner must control a different robot")
+
+    # ----------------------------------------------------------------------------------
+    # Trials
+    # ----------------------------------------------------------------------------------
+    def on_report(self, robot: int, report: TrialReport, instance: int, now: float) -> list:
+        """Take a report heard on robot ``robot``'s topic (trial 0: a hello)."""
+        if report.robot != robot:
+            self.drops.drop_out_of_protocol("another robot's report")
+            return []
+        if report.trial == 0:
+            return self._on_hello(robot, instance)
+        if instance != self.learner_instance.get(robot):
+            # A learner process this coordinator has not heard say hello (its hello was
+            # dropped, it came before the heartbeat): if it heartbeats it took over.
+            self.drops.drop_out_of_protocol("an unknown learner process")
+            if robot in self.learner_instance and instance in self.beats[robot]:
+                return self._on_hello(robot, instance)
+            return []
+        if report.trial != self.trial or robot in self.reports or self.halt_reason is not None:
+            self.drops.drop_out_of_protocol("not a report of the trial in progress")
+            return []
+        self.reports[robot] = report
+        if len(self.reports) < self.game.num_robots:
+            return []
+        if self.all_present:
+            return self._end_of_trial(now)
+        self.pending_end = True
+        self.log("info", f"trial {self.trial} is complete; deciding once {', '.join(self.missing)} is back")
+        return []
+
+    def on_policy(self, robot: int, trial: int, sender: int, table: dict[int, int], now: float) -> list:
+        """Take a learner's greedy policy (an evaluation checkpoint's, or the final one)."""
+        if sender != robot:
+            self.drops.drop_out_of_protocol("another robot's policy")
+            return []
+        self.policies[robot] = (trial, table)
+        outputs = []
+        if self.awaiting_policies_for is not None:
+            outputs += self._try_checkpoint()
+        if self.halt_reason is not None:
+            outputs += self._try_finish(now)
+        return outputs
+
+    def on_timer(self, can_command: bool, now: float) -> list:
+        """
+        Start trial 1 when everyone is there, finish a halt, apply the wall-time budget.
+
+        ``can_command``: the trial commands reach someone (a subscriber is matched).
+        :class:`ParameterError` when two learners claim one robot.
+        """
+        self.check_duplicates(now)
+        if self.done:
+            return []
+        outputs = []
+        if (self.trial == 0 and len(self.learner_instance) == self.game.num_robots and self.all_present
+                and can_command):
+            self.start_time = now
+            self.log("info", "every learner is ready: trial 1")
+            outputs.append(self._start_trial(1, self.game.start_state))
+        if self.halt_reason is not None:
+            outputs += self._try_finish(now)
+        budget = self.referee.budget
+        if (self.halt_reason is None and self.start_time is not None and budget.max_wall_time and not self.missing
+                and now - self.start_time >= budget.max_wall_time + WALL_TIME_GRACE_S):
+            # A trial that never ends cannot hold the wall-time budget hostage (but a missing
+            # peer holds the halt: it may come back).
+            outputs += self._begin_halt(HALT_MAX_WALL_TIME, now)
+        return outputs
+
+    def counters(self) -> dict:
+        """Return the coordinator's numbers for the status topic and the exit log."""
+        return {"trial": self.trial, "trials_done": self.referee.trials_recorded,
+                "iterations": self.referee.iterations, "aborted_trials": self.aborted_trials,
+                **self.drops.counters()}
+
+    def _on_hello(self, robot: int, instance: int) -> list:
+        known = self.learner_instance.get(robot)
+        if known == instance:
+            return []
+        if instance not in self.beats[robot]:
+            self.drops.drop_out_of_protocol("a hello without a heartbeat")  # its hello comes again
+            return []
+        self.learner_instance[robot] = instance
+        if known is None:
+            self.log("info", f"robot {robot} ready")
+            return []
+        self.log("warning", f"robot {robot}: a new learner process (instance {instance}) took over")
+        return self._abort_trial(f"robot {robot}'s learner restarted", learner=True)
+
+    def _abort_trial(self, reason: str, learner: bool) -> list:
+        if self.trial == 0 or self.halt_reason is not None:
+            return []
+        if len(self.reports) == self.game.num_robots:
+            return []       # complete: decided as usual once every peer is present
+        if self.awaiting_policies_for is not None:
+            if not learner:
+                return []   # no trial in progress; the learners still send their policies
+            # Between a finished trial and its evaluation: the restarted learner will not send
+            # that trial's policy, so this evaluation is skipped.
+            self.log("warning", f"evaluation after trial {self.awaiting_policies_for} skipped ({reason})")
+            decision = self.next_decision
+            self.awaiting_policies_for = self.next_decision = None
+            return [self._start_trial(decision.next_trial, decision.start_state)]
+        self.aborted_trials += 1
+        self.reports = {}
+        self.pending_end = False
+        self.log("warning", f"trial {self.trial} aborted ({reason}); trial {self.trial + 1} starts in state "
+                            f"{self.referee.next_start}")
+        return [self._start_trial(self.trial + 1, self.referee.next_start)]
+
+    def _end_of_trial(self, now: float) -> list:
+        reports = [self.reports[j] for j in range(self.game.num_robots)]
+        self.reports = {}
+        self.last_reports = reports
+        decision = self.referee.decide(reports, now - self.start_time)
+        finished = decision.next_trial - 1
+        if decision.halt_reason is not None:
+            return self._begin_halt(decision.halt_reason, now)
+        if self.referee.wants_evaluation(finished):
+            # As in the in-process engine: evaluate this trial's policies before going on.
+            self.awaiting_policies_for = finished
+            self.next_decision = decision
+            return self._try_checkpoint()
+        return [self._start_trial(decision.next_trial, decision.start_state)]
+
+    def _start_trial(self, trial: int, start_state: int) -> StartTrial:
+        self.trial = trial
+        return StartTrial(trial, start_state)
+
+    def _policies_missing_for(self, trial: int, final: bool = False) -> list[int]:
+        """
+        Return the robots whose latest policy is not tagged ``trial``.
+
+        At the halt (``final``) a policy tagged 0 is taken too: a learner restarted since
+        the last recorded trial has reported nothing, and says so.
+        """
+        return [j for j in range(self.game.num_robots)
+                if (entry := self.policies.get(j)) is None or not (entry[0] == trial or (final and entry[0] == 0))]
+
+    def _try_checkpoint(self) -> list:
+        if self._policies_missing_for(self.awaiting_policies_for):
+            return []
+        tables = [self.policies[j][1] for j in range(self.game.num_robots)]
+        self.referee.record_evaluation(self.referee.evaluate(tables))
+        decision = self.next_decision
+        self.awaiting_policies_for = self.next_decision = None
+        return [self._start_trial(decision.next_trial, decision.start_state)]
+
+    def _begin_halt(self, reason: str, now: float) -> list:
+        self.halt_reason = reason
+        self.halt_time = now
+        self.wall_s = now - (self.start_time if self.start_time is not None else now)
+        self.log("info", f"halt: {reason} after {self.referee.trials_recorded} trials, "
+                         f"{self.referee.iterations} iterations")
+        return [Halt(reason), *self._try_finish(now)]
+
+    def _try_finish(self, now: float) -> list:
+        if self.done:
+            return []
+        records = self.referee.records
+        final_trial = records[-1].trial if records else 0     # every learner's last report
+        missing = self._policies_missing_for(final_trial, final=True)
+        if missing:
+            if now - self.halt_time < FINAL_POLICY_TIMEOUT_S:
+                return []
+            self.log("error", f"no final policy from robot {', '.join(map(str, missing))} in "
+                              f"{FINAL_POLICY_TIMEOUT_S:.0f} s; evaluating what arrived (summary: "
+                              "final_policies_missing)")
+        tables = [self.policies.get(j, (0, {}))[1] for j in range(self.game.num_robots)]
+        evaluation = self.referee.evaluate(tables)
+        self.referee.record_evaluation(evaluation)
+        summary = self.referee.summary(self.values["seed"], self.halt_reason, evaluation,
+                                       optimum_if_feasible(self.game), self.wall_s, self.last_reports,
+                                       final_policies_missing=missing)
+        self.referee.flush_records()
+        self.done = True
+        return [Finish(summary)]

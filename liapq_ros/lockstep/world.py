@@ -1,0 +1,184 @@
+"""The world's side of the lock step: trials on command, one step per full set of actions."""
+
+from __future__ import annotations
+
+import enum
+import math
+from typing import Any, Callable, Mapping, Sequence
+
+from ..core.errors import ParameterError
+from ..core.game import GridGame
+from ..core.protocol import ActionReply, StepObservation
+from ..core.world import WorldSimulation
+from .checks import HALT_REASONS, MalformedMessage, compare_game_parameters
+from .drops import Drops
+
+#: An observation whose answers have not all come after this many seconds is said again.
+RESEND_AFTER_S = 1.0
+
+Log = Callable[[str, str], None]
+
+
+def no_log(level: str, text: str) -> None:
+    """Log nowhere (the default of the protocol machines)."""
+
+
+class WorldPhase(enum.Enum):
+    """Where the world is in the protocol."""
+
+    WAITING_FOR_GAME = "waiting_for_game"   # the coordinator's game parameters not checked yet
+    IDLE = "idle"                           # no trial commanded, or the last one is over
+    STARTING = "starting"                   # a trial is commanded; waiting for every learner
+    STEPPING = "stepping"                   # an observation is out; collecting the learners' actions
+    HALTED = "halted"
+
+
+class WorldProtocol:
+    """
+    What the world accepts and sends.
+
+    * A trial command only for the trial after its last one (any trial once, after a
+      restart); a command while a trial is in progress aborts it.
+    * A trial starts when its command is in, the game is checked and every learner is
+      there (``ready``: alive and matched); its step 0 is the first observation.
+    * An action only from robot j on robot j's topic, for the current (trial, step), the
+      first for it; with every action in, the next observation (or the trial's end).
+    * An observation whose answers are overdue (:data:`RESEND_AFTER_S`) is said again,
+      not while a learner is missing (the world pauses).
+
+    Each method returns the observation to publish, or None.
+    """
+
+    def __init__(self, game: GridGame, values: Mapping[str, Any], drops: Drops | None = None, log: Log = no_log):
+        self.game = game
+        self.values = values
+        self.simulation = WorldSimulation(game, values["seed"], values["max_trial_steps"])
+        self.drops = drops if drops is not None else Drops()
+        self.log = log
+        self.game_checked = False
+        self.halted = False
+        self.pending_start: tuple[int, int] | None = None
+        self.observation: StepObservation | None = None
+        self.replies: list[ActionReply | None] = [None] * game.num_robots
+        self.last_publish = -math.inf
+        self.paused = False
+        self.resent = 0
+        self.steps_published = 0
+        self.aborted_trials = 0
+
+    @property
+    def phase(self) -> WorldPhase:
+        """Return the world's phase."""
+        if self.halted:
+            return WorldPhase.HALTED
+        if not self.game_checked:
+            return WorldPhase.WAITING_FOR_GAME
+        if self.pending_start is not None:
+            return WorldPhase.STARTING
+        if self.observation is not None and not self.observation.trial_end:
+            return WorldPhase.STEPPING
+        return WorldPhase.IDLE
+
+    def on_game_parameters(self, text: str) -> None:
+        """Check the coordinator's game once (:class:`ParameterError`: refuse to run)."""
+        try:
+            compare_game_parameters(self.values, text, "/world", "/coordinator")
+        except MalformedMessage:
+            self.drops.drop_malformed("game parameters")
+            return
+        except ParameterError:
+            if self.game_checked:   # checked at start-up; a different game later is not our coordinator
+                self.drops.drop_out_of_protocol("another game")
+                return
+            raise
+        if not self.game_checked:
+            self.game_checked = True
+            game = self.game
+            self.log("info", f"{game.width} x {game.height} grid, {game.num_robots} robots, "
+                             f"p = {game.success_probability}, seed {self.values['seed']}")
+
+    def on_trial_start(self, trial: int, start_state: int, ready: bool, now: float) -> StepObservation | None:
+        """Take the coordinator's command for ``trial`` (started at once if ``ready``)."""
+        # Trial numbers come from the coordinator and go up by one, also after an aborted
+        # trial; a world that has not run a trial yet (a restart) joins at any number.
+        current = self.pending_start[0] if self.pending_start is not None else self.simulation.trial
+        if current and trial != current + 1:
+            self.drops.drop_out_of_protocol("not the next trial")
+            return None
+        if not self.simulation.trial_over or self.pending_start is not None:
+            self.aborted_trials += 1
+            self.log("warning", f"trial {current} aborted by the coordinator; trial {trial} starts")
+        self.observation = None
+        self.pending_start = (trial, start_state)
+        return self.try_start(ready, now)
+
+    def try_start(self, ready: bool, now: float) -> StepObservation | None:
+        """Start the commanded trial if the game is checked and every learner is ``ready``."""
+        if self.pending_start is None or not self.game_checked or not ready or self.halted:
+            return None
+        trial, start_state = self.pending_start
+        self.pending_start = None
+        return self._next(self.simulation.start_trial(trial, start_state), now)
+
+    def on_action(self, robot: int, reply: ActionReply, now: float) -> StepObservation | None:
+        """Take robot ``robot``'s action (heard on its topic); the next observation once all are in."""
+        obs = self.observation
+        if (reply.robot != robot or obs is None or obs.trial_end
+                or (reply.trial, reply.step) != (obs.trial, obs.step) or self.replies[robot] is not None):
+            self.drops.drop_out_of_protocol("not an answer to the current observation")
+            return None
+        self.replies[robot] = reply
+        if all(r is not None for r in self.replies):
+            return self._next(self.simulation.advance(self.replies), now)
+        return None
+
+    def on_presence(self, lost: Sequence[int], all_present: bool, ready: bool, now: float) -> StepObservation | None:
+        """Follow the learners' liveliness: pause while one is lost, go on when all are back."""
+        if lost and not self.paused:
+            self.log("warning", f"learner of robot {', '.join(map(str, lost))} missing (liveliness lost): paused")
+        elif not lost and self.paused:
+            self.log("info", "every learner is back: resuming")
+        self.paused = bool(lost)
+        if all_present:
+            self.last_publish = min(self.last_publish, now - RESEND_AFTER_S)     # repeat at once
+            return self.try_start(ready, now)
+        return None
+
+    def on_timer(self, ready: bool, all_present: bool, now: float) -> StepObservation | None:
+        """Start a commanded trial, or say an overdue observation again."""
+        started = self.try_start(ready, now)
+        if started is not None:
+            return started
+        obs = self.observation
+        if obs is not None and all_present and not self.halted and now - self.last_publish > RESEND_AFTER_S:
+            # Learners answer a repeat with their cached reply, so nothing is learned twice.
+            self.last_publish = now
+            self.resent += 1
+            return obs
+        return None
+
+    def on_halt(self, reason: str) -> bool:
+        """Take the coordinator's halt; True the first time (the world then ends)."""
+        if reason not in HALT_REASONS:
+            self.drops.drop_malformed("unknown halt reason")
+            return False
+        if self.halted:
+            return False
+        self.log("info", f"halt ({reason}) after {self.simulation.trial} trials, {self.simulation.iterations} steps")
+        self.observation = None
+        self.halted = True
+        return True
+
+    def counters(self) -> dict:
+        """Return the world's numbers for the status topic and the exit log."""
+        sim = self.simulation
+        return {"trial": sim.trial, "step": sim.step, "iterations": sim.iterations,
+                "steps_published": self.steps_published, **self.drops.counters(), "resent": self.resent,
+                "aborted_trials": self.aborted_trials}
+
+    def _next(self, obs: StepObservation, now: float) -> StepObservation:
+        self.observation = obs
+        self.replies = [None] * self.game.num_robots
+        self.steps_published += 1
+        self.last_publish = now
+        return obs

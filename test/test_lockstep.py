@@ -1,0 +1,358 @@
+"""
+The lock-step protocol machines without ROS (``liapq_ros.lockstep``).
+
+Driven together in one process they give the in-process engine's run, bit for bit; one
+by one, each accepts, answers, resends, aborts and halts as docs/reliability.md says.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pytest
+
+from liapq_ros.core.engine import Engine, RunConfig
+from liapq_ros.core.errors import ParameterError
+from liapq_ros.core.learner import make_learner
+from liapq_ros.core.parameters import (COORDINATOR, LEARNER, WORLD, budget_from_parameters, game_from_parameters,
+                                       learner_config_from_parameters, resolve_node_parameters)
+from liapq_ros.core.protocol import ActionReply, TrialReport
+from liapq_ros.core.referee import TrialReferee
+from liapq_ros.lockstep.checks import protocol_parameters_json
+from liapq_ros.lockstep.coordinator import (DUPLICATE_AFTER_S, FINAL_POLICY_TIMEOUT_S, CoordinatorPhase,
+                                            CoordinatorProtocol, Finish, Halt, StartTrial)
+from liapq_ros.lockstep.learner import CLAIM_PERIOD_S, LearnerPhase, LearnerProtocol
+from liapq_ros.lockstep.world import RESEND_AFTER_S, WorldPhase, WorldProtocol
+
+TINY = {"width": 3, "height": 3, "starts": [0, 0, 2, 0], "goals": [2, 2, 0, 2], "seed": 1}
+
+
+def values_of(role: str, **extra) -> dict:
+    return resolve_node_parameters(role, {**TINY, **extra})
+
+
+class Graph:
+    """The three machines wired by a FIFO of messages, as the topics would carry them."""
+
+    def __init__(self, **extra):
+        self.world_values = values_of(WORLD, **extra)
+        learner_extra = {k: v for k, v in extra.items() if k not in ("max_trials", "evaluation_interval")}
+        self.learner_values = values_of(LEARNER, **learner_extra)
+        self.coordinator_values = values_of(COORDINATOR, **extra)
+        self.game = game = game_from_parameters(self.world_values)
+        self.world = WorldProtocol(game, self.world_values)
+        self.learners = [
+            LearnerProtocol(game, make_learner(game, learner_config_from_parameters(self.learner_values, j)),
+                            self.learner_values, instance=100 + j, started_ns=j, started_at=0.0)
+            for j in range(game.num_robots)]
+        referee = TrialReferee(game, self.coordinator_values["algorithm"],
+                               budget_from_parameters(self.coordinator_values))
+        self.coordinator = CoordinatorProtocol(game, referee, self.coordinator_values)
+        self.queue: deque = deque()
+        self.summary = None
+        self.now = 0.0
+
+    def start(self) -> None:
+        text = protocol_parameters_json(self.coordinator_values)
+        self.world.on_game_parameters(text)
+        for learner in self.learners:
+            learner.on_game_parameters(text)
+        self.coordinator.on_presence([], True, self.now)
+        self.now = CLAIM_PERIOD_S
+        for j, learner in enumerate(self.learners):
+            self.coordinator.on_learner_heartbeat(j, learner.instance, self.now)
+            self.coordinator_outputs(self.coordinator.on_report(j, learner.hello(True, self.now), learner.instance,
+                                                                self.now))
+        self.coordinator_outputs(self.coordinator.on_timer(True, self.now))
+
+    def coordinator_outputs(self, outputs) -> None:
+        for output in outputs:
+            if isinstance(output, StartTrial):
+                self.queue.append(("trial_start", output))
+            elif isinstance(output, Halt):
+                self.queue.append(("halt", output.reason))
+            elif isinstance(output, Finish):
+                self.summary = output.summary
+
+    def learner_answer(self, j: int, answer) -> None:
+        if answer is None:
+            return
+        if isinstance(answer.reply, ActionReply):
+            self.queue.append(("action", j, answer.reply))
+        else:
+            self.queue.append(("report", j, answer.reply))
+            if answer.publish_policy:
+                self.queue.append(("policy", j, answer.reply.trial, self.learners[j].learner.policy_table()))
+
+    def run(self, limit: int = 10_000_000) -> None:
+        for _ in range(limit):
+            if not self.queue:
+                return
+            kind, *body = self.queue.popleft()
+            if kind == "trial_start":
+                command = body[0]
+                for j, learner in enumerate(self.learners):
+                    self.learner_answer(j, learner.on_trial_start(command.trial, command.start_state))
+                self.observation(self.world.on_trial_start(command.trial, command.start_state, True, self.now))
+            elif kind == "step":
+                for j, learner in enumerate(self.learners):
+                    self.learner_answer(j, learner.on_step(body[0]))
+            elif kind == "action":
+                self.observation(self.world.on_action(body[0], body[1], self.now))
+            elif kind == "report":
+                self.coordinator_outputs(self.coordinator.on_report(body[0], body[1], 100 + body[0], self.now))
+            elif kind == "policy":
+                j, trial, table = body
+                self.coordinator_outputs(self.coordinator.on_policy(j, trial, j, table, self.now))
+            elif kind == "halt":
+                self.world.on_halt(body[0])
+                for j, learner in enumerate(self.learners):
+                    if learner.on_halt(body[0]):
+                        self.queue.append(("policy", j, learner.last_reported_trial, learner.learner.policy_table()))
+        raise AssertionError("the run did not end")
+
+    def observation(self, obs) -> None:
+        if obs is not None:
+            self.queue.append(("step", obs))
+
+
+@pytest.mark.parametrize("extra", [{"algorithm": "liapq"}, {"algorithm": "liapq", "evaluation_interval": 50},
+                                   {"algorithm": "iapq", "max_trials": 120}])
+def test_the_machines_driven_together_give_the_engines_run(extra):
+    graph = Graph(**extra)
+    graph.start()
+    graph.run()
+    assert graph.coordinator.phase is CoordinatorPhase.DONE and graph.world.phase is WorldPhase.HALTED
+    assert all(learner.phase is LearnerPhase.HALTED for learner in graph.learners)
+    configs = tuple(learner_config_from_parameters(graph.learner_values, j) for j in range(graph.game.num_robots))
+    engine = Engine(RunConfig(graph.game, configs, world_seed=TINY["seed"],
+                              max_trial_steps=graph.world_values["max_trial_steps"],
+                              budget=budget_from_parameters(graph.coordinator_values)))
+    result = engine.run()
+    ours, theirs = graph.coordinator.referee.records, result.referee.records
+    assert len(ours) == len(theirs) > 50
+    for a, b in zip(ours, theirs):      # v_pi_start: nan unless evaluated, and nan != nan
+        assert (a.trial, a.start_state, a.length, a.iterations, a.solved_states, a.start_state_solved) == \
+               (b.trial, b.start_state, b.length, b.iterations, b.solved_states, b.start_state_solved)
+        assert a.v_pi_start == b.v_pi_start or (np.isnan(a.v_pi_start) and np.isnan(b.v_pi_start))
+    for mine, engines in zip(graph.learners, result.learners):
+        assert sorted(mine.learner.records) == sorted(engines.records)
+        for state, record in engines.records.items():
+            assert np.array_equal(mine.learner.records[state].q, record.q)
+        assert mine.learner.rng.bit_generator.state == engines.rng.bit_generator.state
+    assert graph.world.simulation.rng.bit_generator.state == engine.world.rng.bit_generator.state
+    expected = result.summary.to_json_dict()
+    summary = graph.summary.to_json_dict()
+    for key in ("halted", "halt_reason", "trials", "iterations", "v_pi_start", "known_states", "solved_states"):
+        assert summary[key] == expected[key], key
+
+
+# --------------------------------------------------------------------------------------
+# The world
+# --------------------------------------------------------------------------------------
+def world_with_game():
+    world = WorldProtocol(game_from_parameters(values_of(WORLD)), values_of(WORLD))
+    assert world.phase is WorldPhase.WAITING_FOR_GAME
+    world.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR)))
+    assert world.phase is WorldPhase.IDLE
+    return world
+
+
+def test_the_world_starts_a_commanded_trial_once_every_learner_is_ready():
+    world = world_with_game()
+    assert world.on_trial_start(1, world.game.start_state, ready=False, now=0.0) is None
+    assert world.phase is WorldPhase.STARTING
+    assert world.on_timer(ready=False, all_present=True, now=0.1) is None
+    obs = world.on_timer(ready=True, all_present=True, now=0.2)
+    assert (obs.trial, obs.step, obs.state) == (1, 0, world.game.start_state) and not obs.has_transition
+    assert world.phase is WorldPhase.STEPPING
+
+
+def test_the_world_takes_one_action_per_robot_for_the_current_step_and_then_steps():
+    world = world_with_game()
+    obs = world.on_trial_start(1, world.game.start_state, ready=True, now=0.0)
+    assert world.on_action(0, ActionReply(1, 0, 1, 0, False), now=0.0) is None     # robot 1 on robot 0's topic
+    assert world.on_action(0, ActionReply(1, 5, 0, 0, False), now=0.0) is None     # another step
+    assert world.on_action(0, ActionReply(1, 0, 0, 0, False), now=0.0) is None
+    assert world.on_action(0, ActionReply(1, 0, 0, 1, False), now=0.0) is None     # a second answer
+    assert world.drops.out_of_protocol == 3
+    nxt = world.on_action(1, ActionReply(1, 0, 1, 1, False), now=0.0)
+    assert (nxt.trial, nxt.step, nxt.state) == (1, 1, obs.next_state) and nxt.has_transition
+    assert world.steps_published == 2
+
+
+def test_the_world_says_an_overdue_observation_again_but_not_while_a_learner_is_missing():
+    world = world_with_game()
+    obs = world.on_trial_start(1, world.game.start_state, ready=True, now=10.0)
+    assert world.on_timer(ready=True, all_present=True, now=10.0 + RESEND_AFTER_S / 2) is None
+    assert world.on_timer(ready=False, all_present=False, now=10.0 + 2 * RESEND_AFTER_S) is None
+    assert world.on_timer(ready=True, all_present=True, now=10.0 + 2 * RESEND_AFTER_S) == obs
+    assert world.resent == 1 and world.steps_published == 1
+    world.on_presence([0], all_present=False, ready=False, now=20.0)
+    assert world.paused
+    assert world.on_presence([], all_present=True, ready=True, now=20.5) is None and not world.paused
+    assert world.on_timer(ready=True, all_present=True, now=20.5) == obs      # at once when everyone is back
+
+
+def test_the_world_takes_only_the_next_trial_and_a_new_command_aborts_the_trial_in_progress():
+    world = world_with_game()
+    world.on_trial_start(1, world.game.start_state, ready=True, now=0.0)
+    assert world.on_trial_start(3, world.game.start_state, ready=True, now=0.0) is None
+    assert world.drops.out_of_protocol == 1
+    obs = world.on_trial_start(2, world.game.start_state, ready=True, now=0.0)
+    assert obs.trial == 2 and world.aborted_trials == 1
+
+
+def test_the_world_halts_on_a_known_reason_only():
+    world = world_with_game()
+    assert not world.on_halt("please stop") and world.drops.malformed == 1
+    assert world.on_halt("max_trials") and world.phase is WorldPhase.HALTED
+    assert not world.on_halt("max_trials")
+
+
+def test_a_different_game_is_refused_first_and_dropped_later():
+    world = WorldProtocol(game_from_parameters(values_of(WORLD)), values_of(WORLD))
+    other = protocol_parameters_json(values_of(COORDINATOR, width=4))
+    with pytest.raises(ParameterError, match="width"):
+        world.on_game_parameters(other)
+    world.on_game_parameters("{not json")
+    assert world.drops.malformed == 1 and not world.game_checked
+    world.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR)))
+    world.on_game_parameters(other)
+    assert world.game_checked and world.drops.out_of_protocol == 1
+
+
+# --------------------------------------------------------------------------------------
+# A learner
+# --------------------------------------------------------------------------------------
+def ready_learner(robot: int = 0) -> LearnerProtocol:
+    values = values_of(LEARNER)
+    game = game_from_parameters(values)
+    learner = LearnerProtocol(game, make_learner(game, learner_config_from_parameters(values, robot)), values,
+                              instance=7, started_ns=1000, started_at=0.0)
+    assert learner.phase is LearnerPhase.JOINING
+    assert learner.hello(True, now=CLAIM_PERIOD_S) is None                    # the game is not checked yet
+    learner.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR)))
+    assert learner.hello(True, now=CLAIM_PERIOD_S / 2) is None                # still claiming its robot
+    assert learner.hello(False, now=CLAIM_PERIOD_S) is None                   # the peers are not matched
+    hello = learner.hello(True, now=CLAIM_PERIOD_S)
+    assert isinstance(hello, TrialReport) and hello.trial == 0 and learner.phase is LearnerPhase.READY
+    return learner
+
+
+def test_a_learner_takes_step_0_only_as_commanded_and_keeps_an_early_one():
+    learner = ready_learner()
+    world = world_with_game()
+    step0 = world.on_trial_start(1, world.game.start_state, ready=True, now=0.0)
+    assert learner.on_step(step0) is None                   # before its command: kept
+    answer = learner.on_trial_start(1, world.game.start_state)
+    assert isinstance(answer.reply, ActionReply) and answer.reply.trial == 1
+    assert learner.phase is LearnerPhase.IN_TRIAL
+    assert learner.on_trial_start(1, world.game.start_state) is None      # not the next command
+    assert learner.drops.out_of_protocol == 1
+
+
+def test_a_learner_answers_a_repeat_with_its_cached_reply_and_drops_what_does_not_continue():
+    learner = ready_learner()
+    world = world_with_game()
+    learner.on_trial_start(1, world.game.start_state)
+    step0 = world.on_trial_start(1, world.game.start_state, ready=True, now=0.0)
+    first = learner.on_step(step0)
+    again = learner.on_step(step0)
+    assert again.repeated and again.reply == first.reply and learner.resent == 1
+    other_action = ActionReply(1, 0, 1, (first.reply.action + 1) % 4, False)
+    nxt = world.on_action(1, other_action, now=0.0)
+    nxt = world.on_action(0, first.reply, now=0.0)
+    answer = learner.on_step(nxt)
+    assert answer is not None and not answer.repeated
+    iterations = learner.learner.stats.iterations
+    assert learner.on_step(nxt).repeated and learner.learner.stats.iterations == iterations     # nothing learned twice
+    jumped = type(nxt)(**{**nxt.__dict__, "step": nxt.step + 2})
+    assert learner.on_step(jumped) is None and learner.drops.out_of_protocol == 1
+
+
+def test_a_learner_gives_way_to_an_earlier_one_for_its_robot():
+    learner = ready_learner()
+    learner.on_own_heartbeat(learner.instance, learner.started_ns)          # its own
+    learner.on_own_heartbeat(99, learner.started_ns + 1)                    # a later one gives way
+    with pytest.raises(ParameterError, match="already controlled"):
+        learner.on_own_heartbeat(98, learner.started_ns - 1)
+
+
+def test_a_learner_halts_once():
+    learner = ready_learner()
+    assert not learner.on_halt("bye") and learner.drops.malformed == 1
+    assert learner.on_halt("all_start_states_solved") and learner.phase is LearnerPhase.HALTED
+    assert not learner.on_halt("all_start_states_solved")
+
+
+# --------------------------------------------------------------------------------------
+# The coordinator
+# --------------------------------------------------------------------------------------
+def report(trial: int, robot: int, solved: bool = False) -> TrialReport:
+    return TrialReport(trial, robot, 3, 3 * trial, solved, -1, 0, 0, 1)
+
+
+def running_coordinator(**extra) -> CoordinatorProtocol:
+    values = values_of(COORDINATOR, **extra)
+    game = game_from_parameters(values)
+    coordinator = CoordinatorProtocol(game, TrialReferee(game, "liapq", budget_from_parameters(values)), values)
+    assert coordinator.phase is CoordinatorPhase.WAITING_FOR_PEERS
+    assert coordinator.on_report(0, report(0, 0), 10, now=0.0) == []        # a hello without a heartbeat
+    assert coordinator.drops.out_of_protocol == 1
+    coordinator.on_presence([], True, now=0.0)
+    for j in (0, 1):
+        coordinator.on_learner_heartbeat(j, 10 + j, now=0.0)
+        coordinator.on_report(j, report(0, j), 10 + j, now=0.0)
+    assert coordinator.on_timer(False, now=0.1) == []                       # nobody hears the commands yet
+    assert coordinator.on_timer(True, now=0.2) == [StartTrial(1, game.start_state)]
+    assert coordinator.phase is CoordinatorPhase.IN_TRIAL
+    return coordinator
+
+
+def test_the_coordinator_decides_after_every_report_and_waits_for_a_missing_peer():
+    coordinator = running_coordinator()
+    assert coordinator.on_report(0, report(1, 0), 10, now=1.0) == []
+    assert coordinator.on_report(0, report(1, 0), 10, now=1.0) == []        # a second report
+    assert coordinator.on_report(1, report(1, 0), 11, now=1.0) == []        # robot 0's on robot 1's topic
+    assert coordinator.drops.out_of_protocol == 3
+    coordinator.on_presence(["world"], False, now=1.0)
+    assert coordinator.on_report(1, report(1, 1), 11, now=1.0) == []
+    assert coordinator.phase is CoordinatorPhase.DECIDING_WHEN_BACK
+    start = coordinator.game.start_state
+    assert coordinator.on_presence([], True, now=2.0) == [StartTrial(2, start)]
+
+
+def test_a_restarted_learner_aborts_the_trial_in_progress():
+    coordinator = running_coordinator()
+    coordinator.on_learner_heartbeat(1, 99, now=1.0)
+    outputs = coordinator.on_report(1, report(0, 1), 99, now=1.0)          # the new process's hello
+    assert outputs == [StartTrial(2, coordinator.game.start_state)] and coordinator.aborted_trials == 1
+    assert coordinator.on_report(1, report(2, 1), 55, now=1.0) == []        # a process that never heartbeat
+    assert coordinator.on_world_heartbeat(5, now=1.0) == []
+    assert coordinator.on_world_heartbeat(6, now=1.0) == [StartTrial(3, coordinator.game.start_state)]
+
+
+def test_two_learners_heartbeating_for_one_robot_are_refused_after_a_while():
+    coordinator = running_coordinator()
+    for now in (1.0, 1.5, 2.0, 2.5, 3.0, 3.5):
+        coordinator.on_learner_heartbeat(0, 10, now)
+        coordinator.on_learner_heartbeat(0, 77, now)
+    coordinator.check_duplicates(now=3.5)       # not yet DUPLICATE_AFTER_S for the newcomer
+    coordinator.on_learner_heartbeat(0, 10, 1.0 + DUPLICATE_AFTER_S + 0.6)
+    coordinator.on_learner_heartbeat(0, 77, 1.0 + DUPLICATE_AFTER_S + 0.6)
+    with pytest.raises(ParameterError, match="robot 0 is claimed by 2 learners"):
+        coordinator.check_duplicates(now=1.0 + DUPLICATE_AFTER_S + 0.7)
+
+
+def test_the_halt_waits_for_the_final_policies_then_evaluates_what_came():
+    coordinator = running_coordinator(max_trials=1)
+    coordinator.on_report(0, report(1, 0), 10, now=1.0)
+    outputs = coordinator.on_report(1, report(1, 1), 11, now=1.0)
+    assert outputs == [Halt("max_trials")] and coordinator.phase is CoordinatorPhase.HALTING
+    assert coordinator.on_policy(0, 1, 0, {}, now=2.0) == []
+    assert coordinator.on_timer(True, now=1.0 + FINAL_POLICY_TIMEOUT_S / 2) == []
+    (finish,) = coordinator.on_timer(True, now=1.0 + FINAL_POLICY_TIMEOUT_S)
+    assert isinstance(finish, Finish) and finish.summary.final_policies_missing == [1]
+    assert finish.summary.halt_reason == "max_trials" and coordinator.phase is CoordinatorPhase.DONE
