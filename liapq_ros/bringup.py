@@ -6,6 +6,13 @@ not installed: it starts the world, one learner per robot (namespace ``robot_<j>
 the coordinator, each with the same ``--params-file`` arguments and the ``--set``
 overrides (in a last parameter file, so they win as they do in-process), shows their logs
 prefixed by node, and returns the coordinator's exit code. Ctrl-C stops every process.
+
+Isolation: unless the user asks to share a domain (``--domain-id N``, or ``ROS_DOMAIN_ID``
+set in the environment), the graph runs on a ROS domain of its own: a free one, held
+under a lock for the whole run (:mod:`liapq_ros.domains`) and printed, so that two runs
+on one machine never meet and ``ROS_DOMAIN_ID=N ros2 topic echo ...`` watches this one.
+Discovery stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless the
+environment says otherwise.
 """
 
 from __future__ import annotations
@@ -16,8 +23,43 @@ import sys
 import tempfile
 from pathlib import Path
 
+from .core.errors import ParameterError
 from .core.scenario import default_parameter_files, scenario_from_files
+from .domains import LAUNCH_DOMAINS, MAX_DOMAIN_ID, DomainReservation, NoFreeDomain, domain_in_use, reserve_domain
 from .launcher import run_graph
+
+
+def choose_domain(domain_id: int | None, environment: dict) -> tuple[int, DomainReservation | None, str]:
+    """
+    Return the run's ROS domain, its reservation (None when shared) and a line that says which.
+
+    ``--domain-id`` first, then a ``ROS_DOMAIN_ID`` of the environment: both share the
+    domain with whatever else runs there (the user asked for it). Otherwise a free domain
+    of :data:`LAUNCH_DOMAINS`, held by this process until it exits.
+    """
+    if domain_id is None and environment.get("ROS_DOMAIN_ID", "").strip():
+        text = environment["ROS_DOMAIN_ID"].strip()
+        if not text.isdigit() or int(text) > MAX_DOMAIN_ID:
+            raise ParameterError("ROS_DOMAIN_ID", f"must be an integer in [0, {MAX_DOMAIN_ID}], got {text!r}")
+        domain, source = int(text), "ROS_DOMAIN_ID from the environment"
+    elif domain_id is not None:
+        if not 0 <= domain_id <= MAX_DOMAIN_ID:
+            raise ParameterError("--domain-id", f"must be an integer in [0, {MAX_DOMAIN_ID}], got {domain_id}")
+        domain, source = domain_id, "--domain-id"
+    else:
+        try:
+            reservation = reserve_domain(LAUNCH_DOMAINS)
+        except NoFreeDomain as exc:
+            raise ParameterError("ROS_DOMAIN_ID", f"not set, and {exc}; give one with --domain-id N") from None
+        return (reservation.domain, reservation,
+                f"ROS domain {reservation.domain}, this run's own (free, held until the run ends; "
+                f"share one with --domain-id N); watch it with: ROS_DOMAIN_ID={reservation.domain} "
+                "ros2 topic echo /coordinator/status")
+    line = (f"ROS domain {domain} ({source}): shared, any other graph on domain {domain} can join this run "
+            "and change its result")
+    if domain_in_use(domain):
+        line += f"; note: domain {domain} is in use on this machine right now"
+    return domain, None, line
 
 
 def node_command(executable: str, ros_args: list[str]) -> list[str]:
@@ -25,9 +67,10 @@ def node_command(executable: str, ros_args: list[str]) -> list[str]:
     return [sys.executable, "-m", "liapq_ros.nodes", executable, "--ros-args", *ros_args]
 
 
-def overrides_file(path: Path, overrides: list[tuple[str, object]], num_robots: int, output_dir: str) -> Path:
+def overrides_file(path: Path, overrides: list[tuple[str, object]], num_robots: int,
+                   output_dir: str | None) -> Path:
     """
-    Return a parameter file that gives ``--set`` values and ``output_dir`` the last word.
+    Return a parameter file that gives ``--set`` values and ``output_dir`` (unless None) the last word.
 
     A ``-p`` argument is a ``/**`` entry, which rcl applies before a node's own section
     (say ``/coordinator`` in coordinator.yaml); a section per node name, passed after every
@@ -36,10 +79,11 @@ def overrides_file(path: Path, overrides: list[tuple[str, object]], num_robots: 
     import yaml
 
     values = dict(overrides)
+    results = dict(values) if output_dir is None else dict(values, output_dir=output_dir)
     sections = {"/world": {"ros__parameters": dict(values)}}
     for j in range(num_robots):
-        sections[f"/robot_{j}/learner"] = {"ros__parameters": dict(values, output_dir=output_dir)}
-    sections["/coordinator"] = {"ros__parameters": dict(values, output_dir=output_dir)}
+        sections[f"/robot_{j}/learner"] = {"ros__parameters": dict(results)}
+    sections["/coordinator"] = {"ros__parameters": dict(results)}
 
     class _NoAliases(yaml.SafeDumper):   # rcl refuses YAML anchors and aliases
         def ignore_aliases(self, data):
@@ -69,17 +113,27 @@ def launch_graph(args) -> int:
     overrides = parameter_overrides(args)
     files = [str(Path(f).resolve()) for f in args.params_file] or [str(p) for p in default_parameter_files()]
     scenario = scenario_from_files(files, overrides)   # ParameterError -> exit 2, nothing started
-    output_dir = args.out or tempfile.mkdtemp(prefix="liapq-launch-")
-    Path(output_dir).mkdir(parents=True, exist_ok=True)
+    if args.out:
+        from .core.results import check_out_option
+
+        check_out_option(args.out)      # a file, or not writable: exit 2 before any node starts
     env = dict(os.environ)
+    domain, reservation, domain_line = choose_domain(getattr(args, "domain_id", None), env)
+    output_dir = args.out or tempfile.mkdtemp(prefix="liapq-launch-")
+    env["ROS_DOMAIN_ID"] = str(domain)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     num_robots = scenario.run.game.num_robots
-    with tempfile.TemporaryDirectory(prefix="liapq-launch-params-") as scratch:
-        last = overrides_file(Path(scratch) / "overrides.yaml", overrides, num_robots,
-                              str(Path(output_dir).resolve()))
-        commands = graph_commands([*files, str(last)], num_robots)
-        log = sys.stderr if args.json else sys.stdout
-        code = run_graph(commands, env, wait_for="coordinator", stdout=log, stderr=sys.stderr)
+    print(f"liapq launch: {domain_line}", file=sys.stderr, flush=True)
+    try:
+        with tempfile.TemporaryDirectory(prefix="liapq-launch-params-") as scratch:
+            last = overrides_file(Path(scratch) / "overrides.yaml", overrides, num_robots,
+                                  str(Path(output_dir).resolve()))
+            commands = graph_commands([*files, str(last)], num_robots)
+            log = sys.stderr if args.json else sys.stdout
+            code = run_graph(commands, env, wait_for="coordinator", stdout=log, stderr=sys.stderr)
+    finally:
+        if reservation is not None:
+            reservation.release()
     summary_path = Path(output_dir) / SUMMARY_JSON
     if code == 0 and summary_path.is_file():
         summary = json.loads(summary_path.read_text())

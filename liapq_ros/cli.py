@@ -3,7 +3,7 @@ The ``liapq`` command: the in-process engine and the ROS graph from one set of p
 
     liapq optimum   [--params-file F ...] [--set NAME=VALUE ...] [--json]
     liapq train     [--params-file F ...] [--set NAME=VALUE ...] [--max-trials N] [--out DIR] [--json]
-    liapq launch    [--params-file F ...] [--set NAME=VALUE ...] [--json]
+    liapq launch    [--params-file F ...] [--set NAME=VALUE ...] [--out DIR] [--domain-id N] [--json]
     liapq reproduce [--figure 2|3|all] [--seeds N] [--jobs N] [--out DIR] [--quick]
 
 A user mistake (bad parameter or file) prints one line naming it and exits with status 2.
@@ -18,9 +18,10 @@ import time
 from typing import Sequence
 
 from .console import format_summary, parameter_overrides as _overrides
-from .core.errors import ParameterError
+from .core.errors import OutputWriteError, ParameterError
 
 EXIT_USAGE = 2
+EXIT_OUTPUT = 1      # a result file could not be written (the run itself was fine)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -37,19 +38,37 @@ def _add_parameter_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+def _parameters_epilog() -> str:
+    from .core.parameters import SCHEMA
+    from .usage import parameter_lines
+
+    return ("parameters (name, built-in default, meaning), set in a --params-file or with --set NAME=VALUE;\n"
+            "without --params-file the package's default scenario (config/default_game.yaml, robot_<j>.yaml,\n"
+            "coordinator.yaml) sets the game, seed and budget:\n"
+            + "\n".join(parameter_lines(SCHEMA, show_roles=True))
+            + "\n\nmore: README.md ('The liapq command', 'Parameters'); docs/running_on_ros.md")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="liapq", description="Labeled Initialized Adaptive Play Q-learning (Burkov & "
-                                               "Chaib-draa, AAMAS 2007) on a grid stochastic game.")
+                                               "Chaib-draa, AAMAS 2007) on a grid stochastic game.",
+                     epilog="'liapq COMMAND --help' lists the options and parameters of a command. "
+                            "More: README.md ('The liapq command'), docs/running_on_ros.md.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    optimum = sub.add_parser("optimum", help="V*(s0) and expected steps of the team optimum")
+    with_parameters = {"epilog": _parameters_epilog(), "formatter_class": argparse.RawDescriptionHelpFormatter}
+    optimum = sub.add_parser("optimum", help="V*(s0) and expected steps of the team optimum", **with_parameters)
     _add_parameter_options(optimum)
-    train = sub.add_parser("train", help="train in-process until the halt")
+    train = sub.add_parser("train", help="train in-process until the halt", **with_parameters)
     _add_parameter_options(train)
     train.add_argument("--max-trials", type=int, metavar="N", help="trial budget (overrides max_trials)")
     train.add_argument("--out", metavar="DIR", help="write trials.csv, summary.json and the learned tables")
-    launch = sub.add_parser("launch", help="run the ROS graph (world, learners, coordinator) until the halt")
+    launch = sub.add_parser("launch", help="run the ROS graph (world, learners, coordinator) until the halt",
+                            **with_parameters)
     _add_parameter_options(launch)
     launch.add_argument("--out", metavar="DIR", help="result directory (default: a new temporary one)")
+    launch.add_argument("--domain-id", type=int, metavar="N",
+                        help="run on ROS domain N, shared with whatever else runs there (default: "
+                             "ROS_DOMAIN_ID if set, else a free domain of this run's own, printed)")
     reproduce = sub.add_parser("reproduce", help="reproduce the paper's Figures 2 and 3 with a report")
     reproduce.add_argument("--figure", choices=("2", "3", "all"), default="all")
     reproduce.add_argument("--seeds", type=int, default=10, metavar="N")
@@ -113,20 +132,23 @@ class _Progress:
 
 def cmd_train(args) -> int:
     from .core.engine import Engine
-    from .core.results import learner_table_path, write_run_outputs
+    from .core.results import check_out_option, learner_table_path, write_run_outputs
     from .core.tables import save_learner
 
     extra = [("max_trials", args.max_trials)] if args.max_trials is not None else []
     scenario = _load_scenario(args, extra)
+    if args.out:
+        check_out_option(args.out)      # before the run: a bad --out costs no training
     engine = Engine(scenario.run)
     progress = _Progress(enabled=sys.stderr.isatty() and not args.json)
     result = engine.run(progress=progress)
     progress.close()
     summary = result.summary
     if args.out:
-        write_run_outputs(args.out, summary, result.referee.records)
+        # The tables first, summary.json last: a run whose summary.json is there is complete.
         for learner in result.learners:
             save_learner(learner, learner_table_path(args.out, learner.robot))
+        write_run_outputs(args.out, summary, result.referee.records)
     if args.json:
         print(json.dumps(summary.to_json_dict()))
     else:
@@ -156,6 +178,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ParameterError as exc:
         print(f"liapq {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except OutputWriteError as exc:      # disk full, read-only: one line, the temporaries removed
+        print(f"liapq {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_OUTPUT
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:  # the reader of our output went away (| head)

@@ -5,7 +5,14 @@
 Runs every learning run of the plan (``experiments/plan.py``) through the in-process
 engine in ``--jobs`` worker processes, writes the per-run CSVs under ``DIR/data``, the
 figures under ``DIR/figures`` and the report ``DIR/results.md``. One line per finished
-run goes to stderr.
+run goes to stderr; on a terminal a status line below them shows, from the start, the runs
+done of the total, the runs in progress and an estimate of the time left.
+
+Ctrl-C or SIGTERM cancels the runs not started, stops the workers within a few seconds
+(SIGTERM, then SIGKILL), removes the temporary files of the runs they were making and
+exits 130 or 143 without writing the report: finished runs stay in the cache (below),
+nothing is half written. Workers ignore the terminal's SIGINT (the main process decides)
+and die with the main process (``PR_SET_PDEATHSIG``) if it is killed outright.
 
 Environment (not options, so that the command line stays the one in the report):
 
@@ -27,16 +34,17 @@ import multiprocessing
 import os
 import pickle
 import shlex
+import signal
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from collections import deque
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Sequence
 
 from .core.tables import atomic_write_text
 from .experiments.plan import build_runs, estimated_cost, make_plan
-from .experiments.runs import RunOutcome, RunSpec, run_worker, write_gzip_text
+from .experiments.runs import RunOutcome, RunSpec, failed_outcome, run_worker, write_gzip_text
 
 RUNS_CSV_FIELDS = (
     "key", "group", "setting", "algorithm", "seed", "width", "height", "robots", "joint_states",
@@ -61,24 +69,54 @@ def spec_digest(spec: RunSpec) -> str:
 
 
 class Progress:
-    """One line per finished run on stderr, with a rough estimate of the time left."""
+    """One line per finished run on stderr; on a terminal also a status line kept below them.
 
-    def __init__(self, specs: Sequence[RunSpec], stream=sys.stderr):
+    The status line (runs done / total, runs in progress, elapsed, time left) is drawn from
+    the start and refreshed every half second; it is shown only when ``stream`` is a
+    terminal (``status=None``: decide by ``stream.isatty()``).
+    """
+
+    def __init__(self, specs: Sequence[RunSpec], stream=None, status: bool | None = None):
+        self.stream = stream if stream is not None else sys.stderr
         self.total = len(specs)
         self.cost = {s.key: estimated_cost(s) for s in specs}
         self.total_cost = sum(self.cost.values()) or 1.0
         self.done = 0
         self.done_cost = 0.0
+        self.computed_cost = 0.0          # of runs computed here (not taken from the cache)
+        self.running: dict[str, float] = {}
         self.start = time.monotonic()
-        self.stream = stream
+        self.compute_start: float | None = None
+        self.status = _isatty(self.stream) if status is None else status
+        self._drawn = False
+        self._last_draw = 0.0
+
+    def started(self, key: str) -> None:
+        now = time.monotonic()
+        if self.compute_start is None:
+            self.compute_start = now
+        self.running[key] = now
+        self.draw(force=True)
+
+    def time_left(self) -> float | None:
+        """Seconds left, from the estimated cost of the runs left and the pace so far."""
+        if self.compute_start is None or self.computed_cost <= 0:
+            return None
+        left = self.total_cost - self.done_cost
+        return (time.monotonic() - self.compute_start) * max(0.0, left) / self.computed_cost
 
     def finished(self, outcome: RunOutcome, reused: bool = False) -> None:
         self.done += 1
-        self.done_cost += self.cost.get(outcome.spec.key, 0.0)
+        self.running.pop(outcome.spec.key, None)
+        cost = self.cost.get(outcome.spec.key, 0.0)
+        self.done_cost += cost
+        if not reused:
+            self.computed_cost += cost
         elapsed = time.monotonic() - self.start
         left = ""
-        if 0 < self.done_cost < self.total_cost and elapsed > 5 and not reused:
-            left = f", ~{elapsed * (self.total_cost - self.done_cost) / self.done_cost / 60:.0f} min left"
+        remaining = self.time_left()
+        if remaining is not None and self.done < self.total and not reused and elapsed > 5:
+            left = f", ~{remaining / 60:.0f} min left"
         if outcome.error:
             what = "ERROR " + outcome.error.splitlines()[0]
         else:
@@ -86,53 +124,303 @@ class Progress:
             what = (f"{outcome.halt_reason}, {outcome.trials:,} trials, {outcome.iterations:,} it, "
                     f"V^pi {outcome.v_pi:.5f} (V* {v_star}), P(reach) {outcome.reach_probability_pi:.4f}, "
                     f"{outcome.wall_s:.1f} s{' (cached)' if reused else ''}")
+        self._clear()
         self.stream.write(f"[{self.done:>{len(str(self.total))}}/{self.total}] {outcome.spec.key}: {what}  "
                           f"({elapsed / 60:.1f} min{left})\n")
         self.stream.flush()
+        self.draw(force=True)
+
+    def status_line(self) -> str:
+        now = time.monotonic()
+        remaining = self.time_left()
+        eta = "time left: estimating" if remaining is None else f"~{_duration(remaining)} left"
+        running = sorted(self.running.items(), key=lambda item: item[1])
+        names = ", ".join(f"{key} {now - since:.0f} s" for key, since in running)
+        return (f"runs {self.done}/{self.total} done, {len(running)} running, {_duration(now - self.start)} "
+                f"elapsed, {eta}" + (f" | {names}" if names else ""))
+
+    def draw(self, force: bool = False) -> None:
+        """Redraw the status line (terminal only), at most twice a second unless ``force``."""
+        now = time.monotonic()
+        if not self.status or (not force and now - self._last_draw < 0.5):
+            return
+        import shutil
+
+        width = max(20, shutil.get_terminal_size((100, 24)).columns - 1)
+        self.stream.write("\r\x1b[K" + self.status_line()[:width])
+        self.stream.flush()
+        self._drawn = True
+        self._last_draw = now
+
+    def _clear(self) -> None:
+        if self._drawn:
+            self.stream.write("\r\x1b[K")
+            self._drawn = False
+
+    def close(self) -> None:
+        if self.status:
+            self._clear()
+            self.stream.flush()
 
 
-def run_all(specs: Sequence[RunSpec], jobs: int, data_dir: Path, cache_dir: Path | None) -> tuple[list[RunOutcome], int]:
-    """Every run, in worker processes (the expensive ones first). Returns (outcomes, reused)."""
+def _isatty(stream) -> bool:
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
+def _duration(seconds: float) -> str:
+    seconds = max(0.0, seconds)
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+class Cancelled(Exception):
+    """SIGINT or SIGTERM arrived: the runs were cancelled and the workers stopped."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+class StopSignals:
+    """While active (main thread), SIGINT and SIGTERM only set :attr:`signum`; the loops
+    that wait for workers look at it and stop. Nothing is interrupted half way (a cache
+    entry, a file being written by the main process)."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> "StopSignals":
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, _frame) -> None:
+        if self.signum is None:
+            self.signum = signum
+
+    def check(self) -> None:
+        if self.signum is not None:
+            raise Cancelled(self.signum)
+
+    def __exit__(self, *_exc) -> None:
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+
+
+def run_all(specs: Sequence[RunSpec], jobs: int, data_dir: Path, cache_dir: Path | None,
+            stop: StopSignals | None = None) -> tuple[list[RunOutcome], int]:
+    """Every run, in worker processes (the expensive ones first). Returns (outcomes, reused).
+
+    Raises :class:`Cancelled` when ``stop`` saw a signal: the workers are gone by then and
+    the temporary files of their runs removed; the runs finished before stay in the cache.
+    """
+    stop = stop if stop is not None else StopSignals()
+    remove_temporaries(data_dir, cache_dir)        # of a run killed earlier
     progress = Progress(specs)
     outcomes: dict[str, RunOutcome] = {}
     todo: list[RunSpec] = []
     reused = 0
-    for spec in specs:
-        cached = _cache_load(cache_dir, spec)
-        if cached is not None and (not cached.csv_path or Path(cached.csv_path).exists()
-                                   or _restore_csv(cached, data_dir)):
-            outcomes[spec.key] = cached
-            reused += 1
-            progress.finished(cached, reused=True)
-        else:
-            todo.append(spec)
-    # Scale runs measure peak memory, so each gets a fresh process; the others share workers.
-    shared = sorted((s for s in todo if s.group != "scale"), key=estimated_cost, reverse=True)
-    fresh = sorted((s for s in todo if s.group == "scale"), key=estimated_cost, reverse=True)
-    for batch, per_child in ((shared, None), (fresh, 1)):
-        if not batch:
-            continue
-        for outcome in _pool_map(batch, jobs, data_dir, per_child):
-            outcomes[outcome.spec.key] = outcome
-            if not outcome.error:
-                _cache_store(cache_dir, outcome)
-            progress.finished(outcome)
+    try:
+        for spec in specs:
+            stop.check()
+            cached = _cache_load(cache_dir, spec)
+            if cached is not None and (not cached.csv_path or Path(cached.csv_path).exists()
+                                       or _restore_csv(cached, data_dir)):
+                outcomes[spec.key] = cached
+                reused += 1
+                progress.finished(cached, reused=True)
+            else:
+                todo.append(spec)
+        progress.draw(force=True)
+        # Scale runs measure peak memory, so each gets a fresh process; the others share workers.
+        shared = sorted((s for s in todo if s.group != "scale"), key=estimated_cost, reverse=True)
+        fresh = sorted((s for s in todo if s.group == "scale"), key=estimated_cost, reverse=True)
+        for batch, one_run_each in ((shared, False), (fresh, True)):
+            if not batch:
+                continue
+            for outcome in WorkerPool(jobs, data_dir, one_run_each, stop, progress).run(batch):
+                outcomes[outcome.spec.key] = outcome
+                if not outcome.error:
+                    _cache_store(cache_dir, outcome)
+                progress.finished(outcome)
+    except Cancelled:
+        remove_temporaries(data_dir, cache_dir)
+        raise
+    finally:
+        progress.close()
     return [outcomes[s.key] for s in specs], reused
 
 
-def _pool_map(specs: Sequence[RunSpec], jobs: int, data_dir: Path, per_child: int | None):
-    if per_child is None:
-        context = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
-        executor = ProcessPoolExecutor(max_workers=jobs, mp_context=context)
-    else:
-        executor = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                                       max_tasks_per_child=per_child)
-    with executor:
-        pending = {executor.submit(run_worker, spec, str(data_dir)) for spec in specs}
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for future in done:
-                yield future.result()
+def remove_temporaries(data_dir: Path, cache_dir: Path | None) -> None:
+    """Delete the temporary files of runs that did not finish (their workers were stopped)."""
+    patterns = [(data_dir, "*.trials.csv.gz.tmp")]
+    if cache_dir is not None:
+        patterns.append((cache_dir, "*.pkl.tmp"))
+        patterns.append((cache_dir, "*.tmp"))
+    for directory, pattern in patterns:
+        if directory.is_dir():
+            for path in directory.rglob(pattern):
+                try:
+                    path.unlink()
+                except OSError:
+                    pass
+
+
+_WORKER_STOP_GRACE_S = 2.0
+
+
+def _worker_main(conn, data_dir: str) -> None:  # pragma: no cover - runs in the worker process
+    """A worker: run the specs the main process sends, send each outcome back; None ends it."""
+    # A terminal's Ctrl-C reaches the whole process group: the main process decides what
+    # happens (it stops the workers with SIGTERM, whose default action ends them at once).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    from .launcher import _child_preexec
+
+    _child_preexec()        # PR_SET_PDEATHSIG: a worker does not outlive a killed main process
+    while True:
+        try:
+            spec = conn.recv()
+        except (EOFError, OSError):
+            return
+        if spec is None:
+            return
+        conn.send(run_worker(spec, data_dir))
+
+
+class _Worker:
+    def __init__(self, context, data_dir: str):
+        import multiprocessing.connection  # noqa: F401 - Pipe
+
+        self.conn, child = context.Pipe()
+        self.process = context.Process(target=_worker_main, args=(child, data_dir), daemon=True)
+        self.process.start()
+        child.close()
+        self.spec: RunSpec | None = None
+        self.runs = 0
+
+    def assign(self, spec: RunSpec) -> None:
+        self.spec = spec
+        self.runs += 1
+        self.conn.send(spec)
+
+
+class WorkerPool:
+    """``jobs`` worker processes that the main process feeds one run at a time.
+
+    Each worker has its own pipe (no shared queue, no lock a killed worker could hold),
+    so the pool can always be stopped: :meth:`stop` sends SIGTERM to every worker, then
+    SIGKILL to those still alive after a grace period, and reaps them all. With
+    ``one_run_each`` every run gets a fresh process (spawned, for its peak memory).
+    """
+
+    def __init__(self, jobs: int, data_dir: Path, one_run_each: bool, stop: StopSignals, progress: Progress):
+        start_method = "spawn" if one_run_each or "fork" not in multiprocessing.get_all_start_methods() else "fork"
+        self.context = multiprocessing.get_context(start_method)
+        self.jobs = max(1, jobs)
+        self.data_dir = str(data_dir)
+        self.one_run_each = one_run_each
+        self.stop_signals = stop
+        self.progress = progress
+        self.workers: list[_Worker] = []
+
+    def run(self, specs: Sequence[RunSpec]):
+        """Yield the outcome of every spec as it finishes (in no fixed order)."""
+        from multiprocessing.connection import wait as wait_for
+
+        todo = deque(specs)
+        try:
+            while todo or any(w.spec is not None for w in self.workers):
+                self.stop_signals.check()
+                self._assign(todo)
+                busy = [w for w in self.workers if w.spec is not None]
+                wait_for([w.conn for w in busy] + [w.process.sentinel for w in busy], timeout=0.25)
+                for worker in busy:
+                    outcome = self._collect(worker)
+                    if outcome is not None:
+                        yield outcome
+                self.progress.draw()
+        except BaseException:
+            self.stop()
+            raise
+        self.close()
+
+    def _assign(self, todo: deque) -> None:
+        for worker in [w for w in self.workers if w.spec is None]:
+            if not todo:
+                break
+            self.stop_signals.check()
+            worker.assign(todo.popleft())
+            self.progress.started(worker.spec.key)
+        while todo and len(self.workers) < self.jobs:
+            self.stop_signals.check()
+            worker = _Worker(self.context, self.data_dir)
+            self.workers.append(worker)
+            worker.assign(todo.popleft())
+            self.progress.started(worker.spec.key)
+
+    def _collect(self, worker: _Worker) -> RunOutcome | None:
+        spec = worker.spec
+        outcome = None
+        try:
+            if worker.conn.poll():
+                outcome = worker.conn.recv()
+        except (EOFError, OSError):
+            outcome = None
+        if outcome is None:
+            if worker.process.is_alive():
+                return None
+            # killed (out of memory?) or crashed
+            outcome = failed_outcome(spec, f"the worker process died (exit code {worker.process.exitcode})")
+            self._retire(worker, kill=True)
+            return outcome
+        worker.spec = None
+        if self.one_run_each:
+            self._retire(worker)
+        return outcome
+
+    def _retire(self, worker: _Worker, kill: bool = False) -> None:
+        if not kill:
+            try:
+                worker.conn.send(None)
+            except (OSError, ValueError):
+                pass
+        worker.process.join(timeout=_WORKER_STOP_GRACE_S if not kill else 0.1)
+        if worker.process.is_alive():
+            worker.process.kill()
+            worker.process.join(timeout=1.0)
+        worker.conn.close()
+        self.workers.remove(worker)
+
+    def close(self) -> None:
+        """Every run is done: let the workers end by themselves."""
+        for worker in list(self.workers):
+            self._retire(worker)
+
+    def stop(self) -> None:
+        """Stop every worker now: SIGTERM, SIGKILL after a grace period, reap them."""
+        for worker in self.workers:
+            if worker.process.is_alive():
+                worker.process.terminate()
+        deadline = time.monotonic() + _WORKER_STOP_GRACE_S
+        for worker in self.workers:
+            worker.process.join(timeout=max(0.0, deadline - time.monotonic()))
+        for worker in self.workers:
+            if worker.process.is_alive():
+                worker.process.kill()
+                worker.process.join(timeout=1.0)
+            worker.conn.close()
+        self.workers.clear()
 
 
 def _cache_path(cache_dir: Path, spec: RunSpec) -> Path:
@@ -163,7 +451,9 @@ def _restore_csv(outcome: RunOutcome, data_dir: Path) -> bool:
         return False
     path = data_dir / f"{outcome.spec.key}.trials.csv.gz"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(data)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    tmp.replace(path)
     outcome.csv_path = str(path)
     return True
 
@@ -173,7 +463,7 @@ def _cache_store(cache_dir: Path | None, outcome: RunOutcome) -> None:
         return
     cache_dir.mkdir(parents=True, exist_ok=True)
     csv_bytes = Path(outcome.csv_path).read_bytes() if outcome.csv_path else None
-    tmp = _cache_path(cache_dir, outcome.spec).with_suffix(".tmp")
+    tmp = _cache_path(cache_dir, outcome.spec).with_suffix(".pkl.tmp")
     with open(tmp, "wb") as handle:
         pickle.dump({"outcome": outcome, "csv": csv_bytes}, handle)
     tmp.replace(_cache_path(cache_dir, outcome.spec))
@@ -274,6 +564,20 @@ def make_figures(plan, outcomes: Sequence[RunOutcome], figures_dir: Path) -> lis
 
 
 def reproduce(args) -> int:
+    """``liapq reproduce``; 130 / 143 after Ctrl-C / SIGTERM (the runs cancelled, no report)."""
+    with StopSignals() as stop:
+        try:
+            return _reproduce(args, stop)
+        except Cancelled as cancelled:
+            cache = os.environ.get("LIAPQ_REPRODUCE_CACHE")
+            kept = (f"the runs finished so far are kept in {cache} (LIAPQ_REPRODUCE_CACHE) and reused next time"
+                    if cache else "set LIAPQ_REPRODUCE_CACHE=DIR to keep finished runs across an interruption")
+            sys.stderr.write(f"liapq reproduce: stopped by {cancelled}: runs cancelled, workers stopped, "
+                             f"no report written; {kept}\n")
+            return 128 + cancelled.signum
+
+
+def _reproduce(args, stop: StopSignals) -> int:
     from .experiments.report import write_report
 
     start = time.monotonic()
@@ -287,19 +591,20 @@ def reproduce(args) -> int:
     cache_dir = Path(cache) if cache else None
     sys.stderr.write(f"liapq reproduce: {len(specs)} runs ({'quick' if plan.quick else 'full'}), "
                      f"{jobs} worker process(es), output in {out}\n")
-    outcomes, reused = run_all(specs, jobs, data_dir, cache_dir)
+    outcomes, reused = run_all(specs, jobs, data_dir, cache_dir, stop)
+    stop.check()
     remove_stale_trial_csvs(data_dir, {Path(o.csv_path).resolve() for o in outcomes if o.csv_path})
     atomic_write_text(data_dir / "runs.csv", runs_csv_text(outcomes, out))
-    os.chmod(data_dir / "runs.csv", 0o644)
     write_gzip_text(data_dir / "checkpoints.csv.gz", checkpoints_csv_text(outcomes))
+    stop.check()
     make_figures(plan, outcomes, figures_dir)
+    stop.check()
     info = {"wall_s": time.monotonic() - start, "jobs": jobs, "cpus": os.cpu_count(), "reused": reused,
             "learning_s": sum(o.wall_s - o.eval_s for o in outcomes),
             "eval_s": sum(o.eval_s for o in outcomes),
             "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}
     report = write_report(plan, outcomes, command_line(args), info)
     atomic_write_text(out / "results.md", report)
-    os.chmod(out / "results.md", 0o644)
     failed = [o for o in outcomes if o.error]
     sys.stderr.write(f"liapq reproduce: wrote {out / 'results.md'} ({len(outcomes)} runs, {len(failed)} failed) "
                      f"in {info['wall_s'] / 60:.1f} min\n")

@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 import contextlib
-import random
 import signal
 import subprocess
 import sys
@@ -47,37 +46,28 @@ def require_rclpy():
 
 
 _DOMAIN = None
-_HELD_DOMAINS: dict[int, object] = {}     # domain id -> its open lock file (held until exit)
+_HELD_DOMAINS: dict[int, object] = {}     # domain id -> its reservation (held until exit)
 
 
 def reserve_domain(candidates) -> int:
     """
-    Return a ROS_DOMAIN_ID from ``candidates`` that no other test run on this machine holds.
+    Return a ROS_DOMAIN_ID from ``candidates`` that no other run on this machine holds or uses.
 
-    Each test process holds an exclusive ``flock`` on a file per domain it uses until it
-    exits, so two test runs on one machine (a CI clone beside a developer's run) never
-    share a domain. Raises RuntimeError when every candidate is taken (also by this run).
+    :func:`liapq_ros.domains.reserve_domain`: an exclusive ``flock`` per domain, held by
+    this test process until it exits, in the same lock directory ``liapq launch`` uses, so
+    two test runs on one machine (a CI clone beside a developer's run), or a test run and
+    a user's ``liapq launch``, never share a domain. Raises RuntimeError when every
+    candidate is taken (also by this run).
     """
-    import fcntl
-    import tempfile
+    from liapq_ros.domains import NoFreeDomain
+    from liapq_ros.domains import reserve_domain as reserve
 
-    lock_dir = Path(tempfile.gettempdir()) / "liapq_ros_test_domains"
-    lock_dir.mkdir(exist_ok=True)
-    order = list(candidates)
-    random.SystemRandom().shuffle(order)
-    for domain in order:
-        if domain in _HELD_DOMAINS:
-            continue
-        handle = open(lock_dir / f"{domain}.lock", "a")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        _HELD_DOMAINS[domain] = handle
-        return domain
-    raise RuntimeError(f"no free ROS domain among {sorted(order)}: other test runs on this machine "
-                       f"(or this one) hold them all")
+    try:
+        reservation = reserve(candidates, skip=list(_HELD_DOMAINS))
+    except NoFreeDomain as exc:
+        raise RuntimeError(str(exc)) from None
+    _HELD_DOMAINS[reservation.domain] = reservation
+    return reservation.domain
 
 
 def ros_domain_id() -> int:

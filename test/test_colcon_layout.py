@@ -240,3 +240,65 @@ def test_installed_executables_run_the_default_scenario_to_its_halt(install_pref
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['halted'] is True
     assert (out / 'robot_0_tables.npz').is_file() and (out / 'robot_1_tables.npz').is_file()
+
+
+DOCS = REPO_ROOT / 'docs' / 'running_on_ros.md'
+
+
+def documented_build_lines() -> list[str]:
+    """Return the shell lines of the docs' bash blocks that build the package and source it."""
+    import re
+
+    lines = []
+    for text in (DOCS.read_text(), (REPO_ROOT / 'README.md').read_text()):
+        for block in re.findall(r'```bash\n(.*?)```', text, flags=re.S):
+            lines += [line.strip() for line in block.splitlines() if 'colcon build' in line]
+    return lines
+
+
+def test_the_documented_build_commands_run_verbatim(tmp_path):
+    """
+    Run the docs' build line, as written in docs/running_on_ros.md, in bash.
+
+    ``cd ~/ws && colcon build --packages-select liapq_ros && . install/setup.bash`` in a
+    workspace whose ``src/liapq_ros`` is this repository (the docs' ``git clone``): an
+    unknown argument or a missing ``install/setup.bash`` (colcon without its common
+    extensions) fails it.
+    """
+    _require_colcon()
+    lines = documented_build_lines()
+    assert lines, f'no colcon build line in {DOCS}'
+    assert len(set(lines)) == 1, f'the docs build in different ways: {lines}'
+    build = lines[0]
+    assert build == 'cd ~/ws && colcon build --packages-select liapq_ros && . install/setup.bash', build
+    home = tmp_path / 'home'
+    (home / 'ws' / 'src').mkdir(parents=True)
+    (home / 'ws' / 'src' / PACKAGE).symlink_to(REPO_ROOT)
+    script = '\n'.join([
+        'set -e',
+        build,                                          # verbatim
+        'test -n "$AMENT_PREFIX_PATH"',
+        'echo "PREFIX=$AMENT_PREFIX_PATH"',
+        'python -c "import liapq_ros; print(\'MODULE=\' + liapq_ros.__file__)"',
+        # not on PATH from the install (lib/liapq_ros is the ros2 run convention):
+        'case "$(command -v liapq || true)" in "$HOME"/ws/install/*) echo "liapq on PATH"; exit 3;; esac',
+        # what `ros2 run liapq_ros liapq --help` runs:
+        '"$(echo "$AMENT_PREFIX_PATH" | cut -d: -f1)/lib/liapq_ros/liapq" --help > /dev/null',
+        '"$(echo "$AMENT_PREFIX_PATH" | cut -d: -f1)/lib/liapq_ros/world" --help > /dev/null',
+        'echo DONE',
+    ])
+    env = dict(os.environ)
+    env['HOME'] = str(home)                             # ~/ws, and colcon's ~/.colcon
+    env['PATH'] = str(Path(sys.executable).parent) + os.pathsep + env.get('PATH', '')
+    for var in ('AMENT_PREFIX_PATH', 'COLCON_PREFIX_PATH', 'COLCON_HOME', 'PYTHONPATH'):
+        env.pop(var, None)
+    proc = subprocess.run(['bash', '-c', script], cwd=str(home), env=env, stdin=subprocess.DEVNULL,
+                          capture_output=True, text=True, timeout=BUILD_TIMEOUT_S)
+    output = proc.stdout + proc.stderr
+    assert proc.returncode == 0, output[-4000:]
+    assert 'unrecognized arguments' not in output and 'DONE' in proc.stdout, output[-4000:]
+    install = home / 'ws' / 'install'
+    assert (install / 'setup.bash').is_file()
+    assert f'PREFIX={install / PACKAGE}' in proc.stdout
+    module = next(line for line in proc.stdout.splitlines() if line.startswith('MODULE='))[len('MODULE='):]
+    assert Path(module).is_relative_to(install / PACKAGE), module

@@ -176,10 +176,29 @@ def test_every_node_must_learn_the_same_game(tmp_path):
     assert info.value.parameter == "discount"
 
 
-def test_empty_file_and_empty_section(tmp_path):
-    assert load_parameter_file(write(tmp_path, "empty.yaml", "")) == []
-    sections = load_parameter_file(write(tmp_path, "e.yaml", "/world:\n  ros__parameters:\n"))
-    assert sections == [ParameterSection("/world", {}, str(tmp_path / "e.yaml"))]
+@pytest.mark.parametrize("text", ["", "# only a comment\n", "{}\n", "/**: {}\n", "/**:\n  ros__parameters: {}\n",
+                                  "/world:\n  ros__parameters: {}\n/coordinator:\n  ros__parameters: {}\n"])
+def test_a_file_that_sets_no_parameter_is_refused(tmp_path, text):
+    # rcl reads these as "nothing": a node given only such a file would run on the schema's
+    # built-in defaults (8 x 8, seed 0), not a scenario, without a word.
+    path = write(tmp_path, "empty.yaml", text)
+    with pytest.raises(ParameterError) as info:
+        load_parameter_file(path)
+    assert info.value.parameter == f"params file {path}"
+    assert "sets no parameter" in str(info.value)
+
+
+def test_a_section_without_a_value_is_refused_as_rcl_does(tmp_path):
+    path = write(tmp_path, "e.yaml", "/world:\n  ros__parameters:\n")
+    with pytest.raises(ParameterError) as info:
+        load_parameter_file(path)
+    assert "'/world: ros__parameters:' has no value" in str(info.value)
+
+
+def test_empty_sections_beside_values_are_kept(tmp_path):
+    path = write(tmp_path, "e.yaml", "/world:\n  ros__parameters: {}\n/**:\n  ros__parameters:\n    seed: 3\n")
+    assert load_parameter_file(path) == [ParameterSection("/world", {}, str(path)),
+                                         ParameterSection("/**", {"seed": 3}, str(path))]
 
 
 # --------------------------------------------------------------------------------------

@@ -73,6 +73,7 @@ def quick_env(quick_env_of_module) -> dict:
 @pytest.mark.parametrize("case, ros_args, names", [
     ("params file is not YAML", ["--params-file", "BAD_YAML"], ["BAD_YAML", "not valid YAML"]),
     ("params file missing", ["--params-file", "/nonexistent/liapq.yaml"], ["/nonexistent/liapq.yaml", "no such file"]),
+    ("params file empty", ["--params-file", "EMPTY_FILE"], ["EMPTY_FILE", "sets no parameter"]),
     ("a string for a number", ["--params-file", GAME, "-p", "epsilon:=abc"], ["epsilon", "a number"]),
     ("a number for an integer", ["--params-file", GAME, "-p", "memory:=2.5"], ["memory", "an integer"]),
     ("a list of strings", ["--params-file", GAME, "-p", "starts:=[a, b]"], ["starts", "list of integers"]),
@@ -93,7 +94,9 @@ def test_a_learner_refuses_bad_configuration(tmp_path, case, ros_args, names, ru
     bad.write_text("/**:\n  ros__parameters:\n    width: [5,\n    height: 3\n")
     typo = tmp_path / "typo.yaml"
     typo.write_text("/robot_0/learner:\n  ros__parameters:\n    explorationn: 0.2\n")
-    subst = {"BAD_YAML": str(bad), "TYPO_FILE": str(typo)}
+    empty = tmp_path / "empty.yaml"
+    empty.write_text("# nothing here\n")
+    subst = {"BAD_YAML": str(bad), "TYPO_FILE": str(typo), "EMPTY_FILE": str(empty)}
     args = [subst.get(a, a) for a in ros_args]
     result, elapsed = run_timed(node_command(*LEARNER_0, *args), quick_env)
     assert_refused(result, elapsed, *[subst.get(n, n) for n in names])

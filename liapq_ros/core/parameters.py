@@ -56,7 +56,14 @@ class ParameterSection:
 
 
 def load_parameter_file(path: str | Path) -> list[ParameterSection]:
-    """Read a ROS 2 parameter YAML file; :class:`ParameterError` names the file on any problem."""
+    """
+    Read a ROS 2 parameter YAML file; :class:`ParameterError` names the file on any problem.
+
+    A file that sets no parameter at all (empty, only comments, ``{}``, only empty
+    sections) is refused: rcl reads it as "nothing", so a node given only that file would
+    silently run on the schema's built-in defaults (an 8 x 8 grid, seed 0, no budget),
+    which is neither the package's default scenario nor what the user meant.
+    """
     import yaml
 
     path = Path(path)
@@ -73,9 +80,12 @@ def load_parameter_file(path: str | Path) -> list[ParameterSection]:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         raise ParameterError(label, f"is not valid YAML{where}") from None
-    if data is None:
-        return []
-    return parse_parameter_sections(data, str(path))
+    sections = parse_parameter_sections(data, str(path)) if data is not None else []
+    if not any(section.values for section in sections):
+        raise ParameterError(label, "sets no parameter (empty, or no 'ros__parameters' section with a value): "
+                                    "the nodes would run on built-in defaults (8 x 8, seed 0) instead of a "
+                                    "scenario; give a scenario file such as default_game.yaml")
+    return sections
 
 
 def parse_parameter_sections(data: Any, source: str) -> list[ParameterSection]:
@@ -95,8 +105,9 @@ def _sections_of(node: str, body: Any, label: str, source: str) -> list[Paramete
         raise ParameterError(label, f"section {node!r} must contain 'ros__parameters:'")
     if "ros__parameters" in body:
         params = body["ros__parameters"]
-        if params is None:
-            params = {}
+        if params is None:      # rcl refuses it too ("Cannot have a value before ros__parameters")
+            raise ParameterError(label, f"'{node}: ros__parameters:' has no value; give its parameters "
+                                        "(or '{{}}' for none)")
         if not isinstance(params, Mapping):
             raise ParameterError(label, f"'{node}: ros__parameters' must be a mapping of parameter names")
         others = [k for k in body if k != "ros__parameters"]

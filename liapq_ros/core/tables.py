@@ -4,7 +4,10 @@ Saving and restoring a learner's tables: plain numpy arrays in an ``.npz`` file.
 No pickle: every field is a numeric array, and the generator state and the configuration
 are stored as JSON text in a uint8 array. Files are written atomically (a temporary file
 in the same directory, fsync, ``os.replace``), so a reader sees the old or the new file,
-never a partial one.
+never a partial one. A file that cannot be written (disk full, read-only file system)
+raises :class:`~liapq_ros.core.errors.OutputWriteError` after its temporary file is
+removed; the old file stays as it was. New files get the mode an ordinary ``open()``
+gives them (``0o666`` less the umask), so others can read results.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from typing import Any, BinaryIO, Callable
 
 import numpy as np
 
+from .errors import OutputWriteError
 from .learner import AdaptivePlayQLearner, LabeledAdaptivePlayQLearner, LearnerConfig, StateRecord
 
 FORMAT_VERSION = 1
@@ -188,13 +192,35 @@ class AtomicFile:
     a part of it. :meth:`discard` (or leaving a ``with`` block by an exception) removes
     the temporary file and leaves ``path`` as it was. The file may stay open for a long
     time (the coordinator streams ``trials.csv`` through one).
+
+    The new file's mode is ``0o666`` less the process umask, as for a file made by
+    ``open()`` (``mkstemp`` alone would make it ``0o600``, unreadable to other users).
+    Every failure of the file system (creating, writing through :meth:`write`, committing)
+    raises :class:`OutputWriteError` naming ``path``, with the temporary file removed.
     """
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, self.temporary = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+        self.temporary = None
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd, self.temporary = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp",
+                                                  dir=self.path.parent)
+        except OSError as exc:
+            raise OutputWriteError(self.path, exc) from None
+        try:
+            os.fchmod(fd, 0o666 & ~current_umask())
+        except OSError:
+            pass    # a file system without modes (vfat): its own defaults
         self.handle: BinaryIO = os.fdopen(fd, "wb")
+
+    def write(self, data: bytes) -> None:
+        """Append ``data``; a failure discards the file and raises :class:`OutputWriteError`."""
+        try:
+            self.handle.write(data)
+        except OSError as exc:
+            self.discard()
+            raise OutputWriteError(self.path, exc) from None
 
     def commit(self) -> Path:
         try:
@@ -202,6 +228,9 @@ class AtomicFile:
             os.fsync(self.handle.fileno())
             self.handle.close()
             os.replace(self.temporary, self.path)
+        except OSError as exc:
+            self.discard()
+            raise OutputWriteError(self.path, exc) from None
         except BaseException:
             self.discard()
             raise
@@ -209,19 +238,43 @@ class AtomicFile:
         return self.path
 
     def discard(self) -> None:
+        """Remove the temporary file (``path`` keeps what it had); never raises."""
         if not self.handle.closed:
-            self.handle.close()
-        if os.path.exists(self.temporary):
+            try:
+                self.handle.close()     # flushes: fails again on a full disk, and closes anyway
+            except OSError:
+                pass
+        try:
             os.unlink(self.temporary)
+        except FileNotFoundError:
+            pass
+        except OSError:
+            pass    # nothing more can be done; remove_stale_temporaries() finds it later
 
     def __enter__(self) -> "AtomicFile":
         return self
 
-    def __exit__(self, exc_type, _exc, _tb) -> None:
+    def __exit__(self, exc_type, exc, _tb) -> None:
         if exc_type is None:
             self.commit()
-        else:
-            self.discard()
+            return
+        self.discard()
+        if isinstance(exc, OSError) and not isinstance(exc, OutputWriteError):
+            raise OutputWriteError(self.path, exc) from None
+
+
+def current_umask() -> int:
+    """Return the process umask, read without changing it (``/proc``), else by setting it back at once."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
@@ -229,7 +282,7 @@ def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
     Replace ``path`` atomically with what ``write`` writes to a binary file handle.
 
     See :class:`AtomicFile`; a failed ``write`` leaves ``path`` as it was and removes the
-    temporary file.
+    temporary file; a failure of the file system raises :class:`OutputWriteError`.
     """
     with AtomicFile(path) as target:
         write(target.handle)

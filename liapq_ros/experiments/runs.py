@@ -356,12 +356,16 @@ def run_worker(spec: RunSpec, data_dir: str | None) -> RunOutcome:
     except Exception as exc:  # noqa: BLE001 - reported per run, the others go on
         import traceback
 
-        nan = float("nan")
-        return RunOutcome(spec=spec, halt_reason="error", halted=False, trials=0, iterations=0, v_star=None,
-                          expected_steps_star=None, v_pi=nan, expected_steps_pi=nan, reach_probability_pi=nan,
-                          wall_s=0.0, eval_s=0.0, known_states=[], solved_states=[], table_entries=0,
-                          table_bytes=0, peak_rss_mb=0.0,
-                          error=f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}")
+        return failed_outcome(spec, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}")
+
+
+def failed_outcome(spec: RunSpec, error: str) -> RunOutcome:
+    """The outcome of a run that did not finish: ``error`` says why (its first line is shown)."""
+    nan = float("nan")
+    return RunOutcome(spec=spec, halt_reason="error", halted=False, trials=0, iterations=0, v_star=None,
+                      expected_steps_star=None, v_pi=nan, expected_steps_pi=nan, reach_probability_pi=nan,
+                      wall_s=0.0, eval_s=0.0, known_states=[], solved_states=[], table_entries=0,
+                      table_bytes=0, peak_rss_mb=0.0, error=error)
 
 
 def with_seed(spec: RunSpec, seed: int) -> RunSpec:

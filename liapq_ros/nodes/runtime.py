@@ -90,6 +90,9 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
     argv = list(sys.argv if argv is None else argv)
+    from ..usage import help_requested, print_node_help
+    if help_requested(argv):            # usage from the schema; ROS is not started
+        return print_node_help(argv[0])
     default_discovery_range()
     default_fastdds_profile()
     node = None
