@@ -51,7 +51,9 @@ RUNS_CSV_FIELDS = (
     "success_probability", "discount", "epsilon", "smoothing", "learning_rate", "learning_rate_decay",
     "max_trials", "max_iterations", "max_wall_time", "halt_reason", "halted", "trials", "iterations",
     "v_star", "v_pi", "expected_steps_star", "expected_steps_pi", "reach_probability_pi", "known_states",
-    "solved_states", "table_entries", "table_bytes", "peak_rss_mb", "wall_s", "eval_s", "trials_csv")
+    "solved_states", "table_entries", "table_bytes", "peak_rss_mb", "wall_s", "eval_s", "trials_csv",
+    "labeling", "verification_required", "verification_trials", "verification_failures", "verification_steps",
+    "deployment_episodes", "deployment_success", "deployment_mean_steps", "deployment_collisions")
 CHECKPOINT_FIELDS = ("key", "trial", "iterations", "v_pi", "expected_steps", "reach_probability",
                      "reachable_states", "known_states", "solved_states")
 
@@ -477,6 +479,13 @@ def _num(x) -> str:
     return str(x)
 
 
+def _deployment_columns(deployment: dict | None) -> list[str]:
+    if not deployment:
+        return ["", "", "", ""]
+    return [str(deployment["episodes"]), _num(deployment["success_rate"]), _num(deployment["mean_steps"]),
+            _num(deployment["collisions_per_episode"])]
+
+
 def runs_csv_text(outcomes: Sequence[RunOutcome], out: Path) -> str:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
@@ -491,7 +500,9 @@ def runs_csv_text(outcomes: Sequence[RunOutcome], out: Path) -> str:
             _num(float(s.max_wall_time)), o.halt_reason, int(o.halted), o.trials, o.iterations, _num(o.v_star),
             _num(o.v_pi), _num(o.expected_steps_star), _num(o.expected_steps_pi), _num(o.reach_probability_pi),
             " ".join(map(str, o.known_states)), " ".join(map(str, o.solved_states)), o.table_entries,
-            o.table_bytes, f"{o.peak_rss_mb:.1f}", f"{o.wall_s:.3f}", f"{o.eval_s:.3f}", rel.replace(os.sep, "/")])
+            o.table_bytes, f"{o.peak_rss_mb:.1f}", f"{o.wall_s:.3f}", f"{o.eval_s:.3f}", rel.replace(os.sep, "/"),
+            s.labeling, s.verification_trials, o.verification_trials, o.verification_failures, o.verification_steps,
+            *_deployment_columns(o.deployment)])
     return buffer.getvalue()
 
 

@@ -28,12 +28,14 @@ def small_game(p: float = 0.9) -> GridGame:
 
 
 def run_config(algorithm: str, seed: int = 3, game: GridGame | None = None, max_trials: int = 40,
-               max_trial_steps: int = 60, **learner_kwargs) -> RunConfig:
+               max_trial_steps: int = 60, verification_trials: int = 50, deployment_episodes: int = 0,
+               **learner_kwargs) -> RunConfig:
     game = game or small_game()
     learners = tuple(LearnerConfig(robot_index=j, algorithm=algorithm, seed=seed, **learner_kwargs)
                      for j in range(game.num_robots))
     return RunConfig(game=game, learners=learners, world_seed=seed, max_trial_steps=max_trial_steps,
-                     budget=Budget(max_trials=max_trials))
+                     budget=Budget(max_trials=max_trials), verification_trials=verification_trials,
+                     deployment_episodes=deployment_episodes)
 
 
 def rows(records):
@@ -51,7 +53,9 @@ def assert_same_learner(a, b):
         assert np.array_equal(ra.history.counts, rb.history.counts)
         assert np.array_equal(ra.new_successor_probability, rb.new_successor_probability)
         assert ra.transitions == rb.transitions
+        assert np.array_equal(ra.reward_sums, rb.reward_sums)
     assert getattr(a, "solved", None) == getattr(b, "solved", None)
+    assert getattr(a, "solved_at", None) == getattr(b, "solved_at", None)
     assert a.rng.bit_generator.state == b.rng.bit_generator.state
     assert a.stats.iterations == b.stats.iterations
 
@@ -306,7 +310,8 @@ def test_a_streaming_referee_keeps_one_record_and_writes_the_same_trials_csv(tmp
     game = small_game(0.9)
     engine = Engine(run_config("liapq", game=game))
     writer = TrialsCsvWriter(tmp_path)
-    streaming = TrialReferee(game, "liapq", engine.referee.budget, record_sink=writer.write)
+    streaming = TrialReferee(game, "liapq", engine.referee.budget, record_sink=writer.write,
+                             verification_trials=engine.referee.verification_required)
     decision = engine.referee.first_trial()
     for trial in range(1, 31):
         reports = engine.run_trial(decision)
@@ -323,7 +328,8 @@ def test_a_streaming_referee_keeps_one_record_and_writes_the_same_trials_csv(tmp
     writer.commit()
     text = (tmp_path / TRIALS_CSV).read_text()
     assert text == trials_csv_text(engine.referee.records)
-    assert text.count("\n") == 31 and sum(1 for line in text.splitlines() if not line.endswith(",")) == 3
+    v_pi_column = TrialRecord.CSV_FIELDS.index("v_pi_start")
+    assert text.count("\n") == 31 and sum(1 for line in text.splitlines() if line.split(",")[v_pi_column]) == 3
     assert [p.name for p in tmp_path.iterdir()] == [TRIALS_CSV]
 
 
@@ -358,7 +364,8 @@ def _run_trials(engine, decision, count):
 
 @pytest.mark.parametrize("algorithm", ["liapq", "iapq"])
 def test_save_and_restore_learners_continue_identically(tmp_path, algorithm):
-    config = run_config(algorithm, max_trials=0, exploration=0.2)
+    # Without verification trials: a fresh referee continues the same trials (no referee state).
+    config = run_config(algorithm, max_trials=0, exploration=0.2, verification_trials=0)
     a = Engine(config)
     decision = _run_trials(a, a.referee.first_trial(), 15)
     paths = [save_learner(learner, tmp_path / f"robot_{learner.robot}.npz") for learner in a.learners]
@@ -369,6 +376,7 @@ def test_save_and_restore_learners_continue_identically(tmp_path, algorithm):
     for la, lb in zip(a.learners, b.learners):
         assert_same_learner(la, lb)
     b.world.rng.bit_generator.state = a.world.rng.bit_generator.state
+    b.referee.next_start = decision.start_state      # the referee's record of the trial it commanded
 
     done = len(a.referee.records)
     decision_a = _run_trials(a, decision, 15)

@@ -250,7 +250,7 @@ def test_tr_excludes_successors_seen_only_with_unlikely_opponent_actions():
     agent = liapq(game=game)
     agent.observe(S3, E + 4 * N, -0.04, S3)
     drive(agent, S3, 9)
-    assert agent.records[S3].transitions[E] == {S3: {N}, TERMINAL: {W}}
+    assert agent.records[S3].transitions[E] == {S3: {N: 1}, TERMINAL: {W: 9}}
     assert agent.greedy_action(S3) == E
     assert agent.tr_successors(S3) == (TERMINAL,)
     # two more N among the last ten: H = [W x 8, N, N], Pi(N) = 0.2 >= delta

@@ -278,7 +278,9 @@ def test_new_successor_probability_sequence():
     assert pr[E] == pytest.approx(0.7461, abs=1e-15)
     assert pr[[W, N, S]].tolist() == [1.0, 1.0, 1.0]          # other own actions untouched
     # the successors seen, with the others' actions seen with each
-    assert record.transitions[E] == {a: {W}, b: {W, N}}
+    assert record.transitions[E] == {a: {W: 3}, b: {W: 1, N: 1}}
+    # the empirical model: rewards summed per joint action
+    assert record.reward_sums[E, W] == pytest.approx(-0.16) and record.reward_sums[E, N] == pytest.approx(-0.04)
     assert record.transitions[W] == {} and record.transitions[N] == {}
 
 

@@ -129,10 +129,12 @@ def test_runs_csv_matches_plan_and_trial_csvs(quick_out):
         assert iterations == sorted(iterations)
         assert all(len(t["solved_states"].split()) == robots for t in trials)
         assert all(len(t["start_state_solved"].split()) == robots for t in trials)
-        # window columns: every trial counted once; the lengths add up to the iterations
+        # window columns: every trial counted once; the lengths add up to the joint steps
+        # (learning iterations and the steps of the verification trials that passed)
         assert sum(int(t["window_trials"]) for t in trials) == int(row["trials"])
         total_length = sum(int(t["window_trials"]) * float(t["window_mean_length"]) for t in trials)
-        assert total_length == pytest.approx(int(row["iterations"]), rel=1e-4, abs=1.0)
+        steps = int(row["iterations"]) + int(row["verification_steps"])
+        assert total_length == pytest.approx(steps, rel=1e-4, abs=1.0)
         # the final V^pi(s0) is in the last row and in runs.csv
         assert float(last["v_pi_start"]) == pytest.approx(float(row["v_pi"]), abs=1e-12)
         halted = row["halt_reason"] == "all_start_states_solved"

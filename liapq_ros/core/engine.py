@@ -10,11 +10,19 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
+from .deployment import DeploymentReport, deploy_team
 from .evaluation import MAX_MODEL_ENTRIES, PolicyEvaluation, TeamOptimum, solve_team_optimum
 from .game import GridGame
 from .learner import AdaptivePlayQLearner, LearnerConfig, make_learner
 from .protocol import TrialReport
 from .referee import HALT_INTERRUPTED, Budget, RunSummary, TrialDecision, TrialReferee
+
+from .schema import SPECS
+
+#: Verification trials the stopping rule asks for by default (``referee`` module doc).
+DEFAULT_VERIFICATION_TRIALS = SPECS["verification_trials"].default
+#: Deployment episodes after training, by default (``deployment`` module doc).
+DEFAULT_DEPLOYMENT_EPISODES = SPECS["deployment_episodes"].default
 from .world import WorldSimulation
 
 
@@ -28,6 +36,8 @@ class RunConfig:
     max_trial_steps: int = 500
     budget: Budget = Budget()
     algorithm: str = ""          # the coordinator's; "" means the learners' (robot 0's)
+    verification_trials: int = DEFAULT_VERIFICATION_TRIALS   # 0: the paper's halt
+    deployment_episodes: int = DEFAULT_DEPLOYMENT_EPISODES   # 0: no deployment after training
 
     @property
     def run_algorithm(self) -> str:
@@ -41,6 +51,7 @@ class RunResult:
     learners: list[AdaptivePlayQLearner]
     evaluation: PolicyEvaluation
     optimum: TeamOptimum | None
+    deployment: DeploymentReport | None = None
 
 
 def optimum_if_feasible(game: GridGame) -> TeamOptimum | None:
@@ -62,12 +73,13 @@ class Engine:
             raise ValueError(f"need one learner per robot: {game.num_robots} robots, {len(config.learners)} learners")
         self.world = WorldSimulation(game, config.world_seed, config.max_trial_steps)
         self.learners = [make_learner(game, c) for c in sorted(config.learners, key=lambda c: c.robot_index)]
-        self.referee = TrialReferee(game, config.run_algorithm, config.budget)
+        self.referee = TrialReferee(game, config.run_algorithm, config.budget,
+                                    verification_trials=config.verification_trials)
 
     def run_trial(self, decision: TrialDecision) -> list[TrialReport]:
         """One trial of the lock-step protocol; returns the learners' end-of-trial reports."""
         world = self.world
-        observation = world.start_trial(decision.next_trial, decision.start_state)
+        observation = world.start_trial(decision.next_trial, decision.start_state, decision.kind)
         handlers = [learner.handle for learner in self.learners]
         advance = world.advance
         while True:
@@ -99,7 +111,17 @@ class Engine:
         if optimum is None and compute_optimum:
             optimum = optimum_if_feasible(self.config.game)
         summary = referee.summary(self.config.world_seed, halt_reason, evaluation, optimum, wall_s, reports)
-        return RunResult(summary, referee, self.learners, evaluation, optimum)
+        deployment = None
+        if self.config.deployment_episodes and halt_reason != HALT_INTERRUPTED:
+            deployment = self.deploy(self.config.deployment_episodes)
+            summary.deployment = deployment.to_json_dict()
+        return RunResult(summary, referee, self.learners, evaluation, optimum, deployment)
+
+    def deploy(self, episodes: int, seed: int | None = None) -> DeploymentReport:
+        """Deploy copies of the learners for ``episodes`` episodes (``core.deployment``)."""
+        config = self.config
+        return deploy_team(config.game, self.learners, episodes, config.world_seed if seed is None else seed,
+                           config.max_trial_steps)
 
     def policy_tables(self) -> list[dict[int, int]]:
         return [learner.policy_table() for learner in self.learners]

@@ -41,10 +41,10 @@ import numpy as np
 from .errors import ParameterError
 from .adaptive_play import AdaptivePlay, OpponentHistory, break_ties, greedy, uniform_distribution
 from .game import NUM_ACTIONS, GridGame
-from .protocol import NO_ACTION, NO_STATE, ActionReply, StepObservation, TrialReport
+from .protocol import NO_ACTION, NO_STATE, ActionReply, StepObservation, TrialKind, TrialReport
 from .relaxation import learn_relaxation, solve_relaxation
 from .schedules import SearchThenConverge
-from .schema import ALGORITHMS, RELAXATIONS, SPECS  # noqa: F401 - the choices, named by the schema
+from .schema import ALGORITHMS, LABELINGS, RELAXATIONS, SPECS  # noqa: F401 - the choices, named by the schema
 
 
 @dataclass(frozen=True)
@@ -64,6 +64,7 @@ class LearnerConfig:
     relaxation: str = "value_iteration"
     relaxation_episodes: int = 2000
     seed: int = 0
+    labeling: str = "bellman"         # LIAPQ's Converged(s): bellman | paper (LABELINGS)
 
     def validate(self, num_robots: int) -> None:
         """Refuse a value the parameter schema does not allow (``liapq_ros.core.schema``).
@@ -86,7 +87,7 @@ class StateRecord:
     """Everything agent j has learned in one joint state s."""
 
     __slots__ = ("q", "updates", "total_updates", "history", "new_successor_probability", "transitions",
-                 "summary", "utilities", "greedy_successors")
+                 "reward_sums", "summary", "utilities", "greedy_successors")
 
     def __init__(self, initial_q: np.ndarray, memory: int):
         self.q = initial_q.copy()                                   # Q_j(s, a_j, a_-j)
@@ -94,8 +95,10 @@ class StateRecord:
         self.total_updates = 0
         self.history = OpponentHistory(memory, initial_q.shape[1])  # H_j(s)
         self.new_successor_probability = np.ones(NUM_ACTIONS)      # Pr_j(Z | s, a_j)
-        # transitions[a_j][s'] = set of the others' joint actions seen with s -> s' after a_j
-        self.transitions: list[dict[int, set[int]]] = [{} for _ in range(NUM_ACTIONS)]
+        # transitions[a_j][s'][a_-j] = how often s -> s' followed the joint action (a_j, a_-j);
+        # with ``updates`` and ``reward_sums`` it is the learner's empirical model of s.
+        self.transitions: list[dict[int, dict[int, int]]] = [{} for _ in range(NUM_ACTIONS)]
+        self.reward_sums = np.zeros(initial_q.shape)                 # sum of r_j after (a_j, a_-j)
         self.summary: "LabelingSummary | None" = None               # cache, reset on change
         self.utilities: list[float] | None = None                   # cache of U_j(Pi_hat(s), .), reset on change
         self.greedy_successors: tuple[int, tuple[int, ...]] | None = None  # cache: (BR_j, Tr-successors)
@@ -147,6 +150,7 @@ class AdaptivePlayQLearner:
                               if initialized else np.zeros((game.num_cells, NUM_ACTIONS, self.num_other_actions)))
         self.records: dict[int, StateRecord] = {}
         self.stats = LearnerStatistics()
+        self._verification_transitions: list[tuple[int, int, float, int]] = []
         self._cells = game.num_cells
         self._cell_weight = game.num_cells ** self.robot
         self._robot_weight = NUM_ACTIONS ** self.robot
@@ -230,8 +234,13 @@ class AdaptivePlayQLearner:
             utilities = (record.q @ sample).tolist()
         return break_ties(utilities, rng)
 
-    def observe(self, state: int, joint_action: int, reward: float, next_state: int) -> None:
-        """Learn from one transition (s, a, r_j, s'): one learning iteration."""
+    def observe(self, state: int, joint_action: int, reward: float, next_state: int,
+                record_history: bool = True) -> None:
+        """Learn from one transition (s, a, r_j, s'): one learning iteration.
+
+        ``record_history=False``: the others' joint action is in H_j(s) already (a failed
+        verification trial of the deployed team recorded it while it played).
+        """
         records = self.records
         record = records.get(state)
         if record is None:
@@ -239,7 +248,8 @@ class AdaptivePlayQLearner:
         w = self._robot_weight                       # self.split_action(joint_action), inlined
         own = (joint_action // w) % NUM_ACTIONS
         others = joint_action % w + (joint_action // (w * NUM_ACTIONS)) * w
-        record.history.record(others)
+        if record_history:
+            record.history.record(others)
         record.utilities = None          # the window changed (s' may be s)
         if next_state == self._terminal:
             target = reward
@@ -261,13 +271,14 @@ class AdaptivePlayQLearner:
         updates[own, others] = n + 1
         record.total_updates += 1
         record.utilities = None
+        record.reward_sums[own, others] += reward
         # The observed transition and Pr_j(Z | s, a_j) <- (1 - mu) Pr + mu [s' is new for (s, a_j)].
         successors = record.transitions[own]
         seen = successors.get(next_state)
         is_new = seen is None
         if is_new:
-            seen = successors[next_state] = set()
-        seen.add(others)
+            seen = successors[next_state] = {}
+        seen[others] = seen.get(others, 0) + 1
         mu = self._smoothing
         pr = record.new_successor_probability
         pr[own] = (1.0 - mu) * pr.item(own) + mu * is_new
@@ -280,7 +291,16 @@ class AdaptivePlayQLearner:
     # The lock-step protocol (see protocol.py); identical in both modes
     # ----------------------------------------------------------------------------------
     def handle(self, observation: StepObservation) -> ActionReply | TrialReport:
-        """Answer one observation of the world: an action, or the end-of-trial report."""
+        """Answer one observation of the world: an action, or the end-of-trial report.
+
+        The observation's ``kind`` (``protocol.TrialKind``) says how: learning trials learn
+        and act by adaptive play; verification and deployment trials go to
+        :meth:`_handle_verification` and :meth:`_handle_play`.
+        """
+        if observation.kind != TrialKind.LEARN:
+            if observation.kind == TrialKind.PLAY:
+                return self._handle_play(observation)
+            return self._handle_verification(observation)
         stats = self.stats
         if observation.step == 0:
             stats.trial_steps = 0
@@ -296,8 +316,93 @@ class AdaptivePlayQLearner:
         return ActionReply(observation.trial, observation.step, self.robot, self.act(state),
                            self.is_solved(state))
 
+    def _handle_verification(self, observation: StepObservation) -> ActionReply | TrialReport:
+        """A verification trial: the team as frozen (``VERIFY``) or as deployed (``VERIFY_PLAY``).
+
+        Frozen: the greedy action, no draw from the generator, nothing changes. Deployed:
+        :meth:`play` with the history updates of deployment. Nothing else is learned while
+        the trial goes on; if it ends without reaching the terminal state the learner learns
+        from its transitions (they happened) and drops the labels of the states the trial
+        visited (:meth:`forget_labels_of`): the team did not do what those labels claimed.
+        No labeling at its end.
+        """
+        stats = self.stats
+        deployed = observation.kind == TrialKind.VERIFY_PLAY
+        if observation.step == 0:
+            stats.trial_steps = 0
+            stats.trial_states = [observation.next_state]
+            self._verification_transitions = []
+        if observation.joint_action != NO_ACTION:
+            self._verification_transitions.append(
+                (observation.state, observation.joint_action, observation.rewards[self.robot], observation.next_state))
+            stats.trial_states.append(observation.next_state)
+            if deployed:
+                self._record_history(observation.state, observation.joint_action)
+        if observation.trial_end:
+            stats.trial_steps = len(self._verification_transitions)
+            if not observation.terminal:
+                for transition in self._verification_transitions:
+                    self.observe(*transition, record_history=not deployed)
+                self.forget_labels_of(stats.trial_states)
+            self._verification_transitions = []
+            return self.report_trial(observation.trial)
+        state = observation.next_state
+        action = self.play(state) if deployed else self.greedy_action(state)
+        return ActionReply(observation.trial, observation.step, self.robot, action, self.is_solved(state))
+
+    def _record_history(self, state: int, joint_action: int) -> None:
+        """Deployment's learning: the others' joint action goes into H_j(s) (if s has a record)."""
+        record = self.records.get(state)
+        if record is not None:
+            w = self._robot_weight
+            record.history.record(joint_action % w + (joint_action // (w * NUM_ACTIONS)) * w)
+            record.utilities = None
+            record.summary = record.greedy_successors = None
+            if self.labeled:
+                self._reachable.changed_states.add(state)
+
+    def _handle_play(self, observation: StepObservation) -> ActionReply | TrialReport:
+        """A deployment episode (SPEC section 6): histories updated, nothing else learned."""
+        if observation.joint_action != NO_ACTION:
+            self._record_history(observation.state, observation.joint_action)
+        if observation.trial_end:
+            self.stats.trial_steps = observation.step
+            return self.report_trial(observation.trial)
+        state = observation.next_state
+        return ActionReply(observation.trial, observation.step, self.robot, self.play(state),
+                           self.is_solved(state))
+
+    def play(self, state: int) -> int:
+        """A deployed robot's action: adaptive play without exploration (SPEC section 6).
+
+        The best response to ``sample_size`` entries of H_j(s) (the whole window when it is
+        not longer), ties broken by the generator; in a state without a record, the
+        relaxation's best response to the uniform distribution.
+        """
+        record = self.records.get(state)
+        if record is None:
+            utilities = self._unlearned_play_utilities[(state // self._cell_weight) % self._cells]
+        elif len(record.history.window) <= self._sample_size:
+            utilities = self.utilities(state)
+        else:
+            sample = self.strategy.draw_sample(record.history, self.num_other_actions, self.rng)
+            utilities = (record.q @ sample).tolist()
+        return break_ties(utilities, self.rng)
+
+    def begin_deployment(self, seed: int) -> None:
+        """Draw the deployed robot's randomness from stream ``[seed, 4, j]`` from now on."""
+        self.rng = np.random.default_rng([seed, 4, self.robot])
+
+    def forget_labels_of(self, states) -> int:
+        """Drop the solved labels of ``states`` (unlabeled learners have none)."""
+        return 0
+
     def end_trial(self, trial: int) -> TrialReport:
-        """End-of-trial bookkeeping; LIAPQ adds the labeling and the next start proposal."""
+        """End of a learning trial; LIAPQ adds the labeling (CheckSolved) first."""
+        return self.report_trial(trial)
+
+    def report_trial(self, trial: int) -> TrialReport:
+        """Count the trial and report it, with the next start proposal."""
         stats = self.stats
         stats.trials += 1
         proposal, updates = self.propose_start_state()
@@ -338,9 +443,29 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
 
     Pr_j(Z | s, a_j) estimates the chance that a_j in s leads to a successor not seen yet
     from (s, a_j). With U_L = R_L / (1 - gamma), the action values are bounded by
-    upper = (1 - Pr) U + Pr Q*_j(s_j, a_j) and lower = (1 - Pr) U + Pr U_L; s is converged
-    when lower(BR_j) + eps/2 >= upper(a_j) - eps/2 for every a_j, and solved when it is
-    converged and every Tr-successor of the greedy action is solved or terminal.
+    upper = (1 - Pr) U + Pr Q*_j(s_j, a_j) and lower = (1 - Pr) U + Pr U_L; the paper's
+    Converged(s) holds when lower(BR_j) + eps/2 >= upper(a_j) - eps/2 for every a_j, and
+    s is solved when it is converged and every Tr-successor of the greedy action is
+    solved or terminal.
+
+    ``labeling = "bellman"`` (the default) adds what the paper's source, LRTDP, has and
+    the paper's adaptation left out (docs/coordination.md shows why it matters):
+
+    * Converged(s) also needs a small Bellman error of the learner's values on its own
+      experience: |V_j(s) - max_a sum_{a_-j} Pi_hat(a_-j) B(s, a, a_-j)| <= eps (1 - gamma),
+      with V_j(s) = max_a U_j(Pi_hat(s), a) and B the backup on the empirical model of
+      the observed joint actions (mean reward plus gamma times the mean V_j of the
+      successors seen); a joint action never observed in s keeps its Q-value. A residual
+      of at most eps (1 - gamma) on every state of the greedy closure bounds the error of
+      the values by eps there. The bound test alone only says that no *unexplored*
+      successor can still change the values; with the slowly decaying learning rate the
+      values of explored ones can still be far from their fixed point (a livelocked team
+      keeps the optimistic initial values of the states it loops in).
+    * A CheckSolved that fails backs up every state it examined (LRTDP's ``update``): each
+      observed (a_j, a_-j) gets Q = B, so that the values reach their fixed point on the
+      experience instead of averaging stale targets.
+
+    ``labeling = "paper"`` is the paper's rule alone.
     """
 
     labeled = True
@@ -349,6 +474,10 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         super().__init__(game, config, relaxation_q)
         self.lowest_utility = game.lowest_reward / (1.0 - game.discount)   # U_L
         self.solved: set[int] = set()
+        #: state -> the number of the trial after which it was labeled (diagnostics)
+        self.solved_at: dict[int, int] = {}
+        self.bellman_labeling = config.labeling == "bellman"
+        self.bellman_tolerance = config.epsilon * (1.0 - game.discount)
         self._relaxation_rows = self.relaxation_q.tolist()                  # Q*_j(s_j, .) per cell
         self._unlearned_summaries: list[LabelingSummary | None] = [None] * game.num_cells
         self.invalidate_reachable()
@@ -422,7 +551,61 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         return LabelingSummary(best, converged, successors)
 
     def converged(self, state: int) -> bool:
-        return self.summary(state).converged
+        """Converged(s): Definition 1 (i), plus the Bellman-error test with ``labeling = bellman``."""
+        if not self.summary(state).converged:
+            return False
+        return not self.bellman_labeling or self.bellman_error(state) <= self.bellman_tolerance
+
+    # ----------------------------------------------------------------------------------
+    # The empirical model: Bellman error and backups (labeling = bellman)
+    # ----------------------------------------------------------------------------------
+    def state_value(self, state: int) -> float:
+        """V_j(s) = max_a U_j(Pi_hat(s), a), 0 at the terminal state."""
+        return 0.0 if state == self._terminal else max(self.utilities(state))
+
+    def model_backups(self, state: int) -> np.ndarray | None:
+        """B(s, a_j, a_-j) of every joint action observed in ``state`` (NaN elsewhere).
+
+        B = mean reward + gamma * sum_s' n(s, a, s') / n(s, a) V_j(s'), from the learner's
+        own counts; None for a state without a record.
+        """
+        record = self.records.get(state)
+        if record is None:
+            return None
+        gamma = self._discount
+        backups = np.full(record.q.shape, np.nan)
+        counts = record.updates
+        value = self.state_value
+        expected = np.zeros(record.q.shape)
+        for own, successors in enumerate(record.transitions):
+            for nxt, others in successors.items():
+                v = value(nxt)
+                for other, count in others.items():
+                    expected[own, other] += count * v
+        seen = counts > 0
+        backups[seen] = (record.reward_sums[seen] + gamma * expected[seen]) / counts[seen]
+        return backups
+
+    def bellman_error(self, state: int) -> float:
+        """LRTDP's residual |V_j(s) - max_a sum Pi_hat B(s, a, .)| on the empirical model."""
+        backups = self.model_backups(state)
+        if backups is None:
+            return 0.0
+        record = self.records[state]
+        backed_up = np.where(np.isnan(backups), record.q, backups) @ record.history.distribution()
+        return abs(self.state_value(state) - float(backed_up.max()))
+
+    def backup(self, state: int) -> None:
+        """LRTDP's update: Q(s, a_j, a_-j) <- B(s, a_j, a_-j) for every observed joint action."""
+        backups = self.model_backups(state)
+        if backups is None:
+            return
+        record = self.records[state]
+        seen = ~np.isnan(backups)
+        record.q[seen] = backups[seen]
+        record.utilities = None
+        record.summary = record.greedy_successors = None
+        self._reachable.changed_states.add(state)
 
     def tr_successors(self, state: int) -> tuple[int, ...]:
         """The s' with Tr(s, BR_j(Pi_hat_-j(s)), s', delta) = 1: ``summary(state).successors``.
@@ -441,7 +624,8 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
     def check_solved(self, state: int) -> bool:
         """Algorithm 1: depth-first over Tr-successors, stopping at the first unconverged state.
 
-        If every state met is converged, all of them (the closed stack) are labeled solved.
+        If every state met is converged, all of them (the closed stack) are labeled solved;
+        otherwise, with ``labeling = bellman``, they are backed up (LRTDP).
         """
         solved, terminal = self.solved, self._terminal
         solved_flag = True
@@ -454,16 +638,21 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         while open_stack:
             s = open_stack.pop()
             closed.append(s)
-            summary = self.summary(s)
-            if not summary.converged:
+            if not self.converged(s):
                 solved_flag = False
                 break
-            for nxt in summary.successors:
+            for nxt in self.summary(s).successors:
                 if not (nxt in solved or nxt == terminal) and nxt not in in_search:
                     open_stack.append(nxt)
                     in_search.add(nxt)
         if solved_flag:
             solved.update(closed)
+            trial = self.stats.trials + 1
+            for s in closed:
+                self.solved_at[s] = trial
+        elif self.bellman_labeling:
+            for s in reversed(closed):
+                self.backup(s)
         return solved_flag
 
     def end_trial(self, trial: int) -> TrialReport:
@@ -494,8 +683,19 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         """
         dropped = len(self.solved)
         self.solved = set()
+        self.solved_at = {}
         self.invalidate_reachable()
         return dropped
+
+    def forget_labels_of(self, states) -> int:
+        """Drop the solved labels of ``states`` (a failed verification trial visited them)."""
+        dropped = [s for s in set(states) if s in self.solved]
+        if dropped:
+            self.solved.difference_update(dropped)
+            for s in dropped:
+                self.solved_at.pop(s, None)
+            self.invalidate_reachable()
+        return len(dropped)
 
     def _search_reachable(self) -> tuple[list[int], dict[int, tuple[int, ...]]]:
         """Breadth-first search from s0 over Tr under the current greedy policy.

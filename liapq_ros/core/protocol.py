@@ -13,14 +13,55 @@ lock-step protocol is:
    state is terminal, when ``max_trial_steps`` is reached, or when every learner said it
    stands in a state it has solved (LIAPQ).
 4. With every report in, the referee (coordinator) halts or chooses the next start state.
+
+A trial has a kind (:class:`TrialKind`), commanded by the referee and carried by every
+observation of the trial:
+
+* ``LEARN``: the learners act by adaptive play with exploration and learn (the paper's trials).
+* ``VERIFY``: the learned team is tested as the exact evaluation sees it, frozen: every
+  learner plays its greedy action (best response to its whole history, no exploration, no
+  sampling) and changes nothing while the trial succeeds.
+* ``VERIFY_PLAY``: the learned team is tested as it will be deployed: every learner plays
+  as in ``PLAY`` (below) and keeps the history updates; nothing else changes while the
+  trial succeeds.
+* ``PLAY``: deployment (SPEC section 6): every learner samples its history and best-responds,
+  no exploration, no Q-value update, histories still updated; the world runs from s0 to
+  the terminal state or ``max_trial_steps``.
+
+The world runs verification trials (both kinds) from s0 to the terminal state and ends
+one as failed at ``max_trial_steps`` or when a joint state comes back more than
+:data:`VERIFICATION_LOOP_VISITS` times (a livelock or deadlock). After a failed one every
+learner learns from its transitions and drops the solved labels of the states it visited
+(see ``TrialReferee`` for when these trials are run).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import IntEnum
 
 NO_ACTION = -1
 NO_STATE = -1
+
+
+class TrialKind(IntEnum):
+    """What a trial is for (module docstring); the value travels in the messages."""
+
+    LEARN = 0
+    VERIFY = 1
+    PLAY = 2
+    VERIFY_PLAY = 3
+
+    @property
+    def verifies(self) -> bool:
+        return self in (TrialKind.VERIFY, TrialKind.VERIFY_PLAY)
+
+
+#: A verification trial that enters one joint state more than this many times has failed:
+#: the team loops (a livelock or a deadlock). A team that does reach the terminal state
+#: comes back to a joint state only after failed moves or collisions; ten returns to one
+#: state of a short path need about ten failures there.
+VERIFICATION_LOOP_VISITS = 10
 
 
 @dataclass(frozen=True)
@@ -35,6 +76,7 @@ class StepObservation:
     next_state: int             # joint state after the step
     terminal: bool              # next_state is the terminal state
     trial_end: bool             # the trial ends with this observation
+    kind: int = TrialKind.LEARN  # the trial's kind (TrialKind)
 
     @property
     def has_transition(self) -> bool:
@@ -58,10 +100,22 @@ class TrialReport:
 
     trial: int
     robot: int
-    steps: int                  # transitions learned from in this trial
+    steps: int                  # joint steps of this trial (learned from in a learning trial)
     iterations: int             # transitions learned from since the run began
     start_state_solved: bool    # Definition 2: s0 is solved by this learner
     proposal: int               # proposed next start state, NO_STATE for none
     proposal_updates: int       # Q-value updates made so far in the proposed state
     solved_states: int          # joint states this learner has labeled solved
     known_states: int           # joint states this learner has updated Q-values in
+
+
+@dataclass(frozen=True)
+class TrialOutcome:
+    """How a trial went, as the world saw it (deployment statistics, verification)."""
+
+    trial: int
+    kind: int                   # TrialKind
+    steps: int                  # joint steps played
+    reached_terminal: bool
+    collisions: int             # steps in which at least one robot collided
+    discounted_return: float    # sum_t gamma^t of the team reward (mean over robots)

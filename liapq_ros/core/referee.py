@@ -1,5 +1,15 @@
 """The coordinator's logic: the stopping criterion, budgets, the next start state, records.
 
+Stopping (SPEC section 4, Definition 3, and what we add): when every learner reports s0
+solved, the paper halts. With ``verification_trials = N > 0`` (the default) the referee
+first tests the team: it runs verification trials from s0, alternately the team as
+deployed (``protocol.TrialKind.VERIFY_PLAY``) and as frozen (``VERIFY``, the greedy joint
+policy the exact evaluation measures), and halts after N of them in a row reached the
+terminal state (the last one frozen). A verification trial that fails makes its learners learn from it and
+drop the labels of the states it visited, so s0 is no longer solved and learning trials
+go on; the count starts again at the next Definition 3. ``verification_trials = 0`` is
+the paper's halt.
+
 Rule for the next trial's start state (SPEC section 4), the same in both modes:
 
 * IAPQ and APQ: every trial starts in s0.
@@ -21,7 +31,7 @@ import numpy as np
 
 from .evaluation import PolicyEvaluation, TeamOptimum, evaluate_joint_policy
 from .game import GridGame
-from .protocol import NO_STATE, TrialReport
+from .protocol import NO_STATE, TrialKind, TrialReport
 from .relaxation import solve_relaxation
 
 HALT_SOLVED = "all_start_states_solved"
@@ -59,15 +69,16 @@ class TrialRecord:
     solved_states: tuple[int, ...]
     start_state_solved: tuple[bool, ...]
     v_pi_start: float = math.nan
+    kind: str = "learn"             # learn | verify (TrialKind, lower case)
 
     CSV_FIELDS = ("trial", "start_state", "length", "iterations", "solved_states", "start_state_solved",
-                  "v_pi_start")
+                  "v_pi_start", "kind")
 
     def csv_row(self) -> list[str]:
         return [str(self.trial), str(self.start_state), str(self.length), str(self.iterations),
                 " ".join(map(str, self.solved_states)),
                 " ".join("1" if s else "0" for s in self.start_state_solved),
-                "" if math.isnan(self.v_pi_start) else repr(self.v_pi_start)]
+                "" if math.isnan(self.v_pi_start) else repr(self.v_pi_start), self.kind]
 
 
 @dataclass(frozen=True)
@@ -75,6 +86,7 @@ class TrialDecision:
     halt_reason: str | None
     next_trial: int
     start_state: int
+    kind: int = TrialKind.LEARN
 
 
 @dataclass
@@ -100,6 +112,16 @@ class RunSummary:
     #: coordinator waited 30 s). Non-empty means v_pi_start and the other ``_pi`` values
     #: are of an incomplete joint policy (those robots' last policy received, or none).
     final_policies_missing: list[int] = field(default_factory=list)
+    #: The stopping rule's verification (module doc): how many trials in a row it asked
+    #: for, how many it ran, how many failed, and the joint steps of the ones that passed
+    #: (a failed one is learned from: its steps are learning iterations). The joint steps
+    #: a run took are ``iterations + verification_steps``, the sum of trials.csv's lengths.
+    verification_required: int = 0
+    verification_trials: int = 0
+    verification_failures: int = 0
+    verification_steps: int = 0
+    #: Deployment of the learned team (SPEC section 6), None when not measured.
+    deployment: dict | None = None
 
     def to_json_dict(self) -> dict:
         out = asdict(self)
@@ -132,10 +154,20 @@ class TrialReferee:
     """
 
     def __init__(self, game: GridGame, algorithm: str, budget: Budget,
-                 record_sink: Callable[[TrialRecord], None] | None = None):
+                 record_sink: Callable[[TrialRecord], None] | None = None, verification_trials: int = 0):
+        if verification_trials < 0:
+            raise ParameterError("verification_trials", f"must be an integer >= 0 (0: the paper's halt), "
+                                                        f"got {verification_trials}")
         self.game = game
         self.algorithm = algorithm
         self.budget = budget
+        self.verification_required = verification_trials
+        self.verifying = False             # the trials in progress are verification trials
+        self.commanded_kind = TrialKind.LEARN   # the kind of the trial last decided
+        self.verified_in_a_row = 0
+        self.verification_trials = 0
+        self.verification_failures = 0
+        self.verification_steps = 0
         self.records: list[TrialRecord] = []
         self.trials_recorded = 0
         self.record_sink = record_sink
@@ -152,21 +184,45 @@ class TrialReferee:
         trial = reports[0].trial
         if len(reports) != self.game.num_robots or any(r.trial != trial for r in reports):
             raise ValueError(f"need one report per robot for trial {trial}, got {reports}")
+        verification = self.verifying
         self.iterations = max(r.iterations for r in reports)
         self.flush_records()
         self.records.append(TrialRecord(
             trial=trial, start_state=self.next_start, length=max(r.steps for r in reports),
             iterations=self.iterations, solved_states=tuple(r.solved_states for r in reports),
-            start_state_solved=tuple(r.start_state_solved for r in reports)))
+            start_state_solved=tuple(r.start_state_solved for r in reports),
+            kind=self.commanded_kind.name.lower()))
         self.trials_recorded += 1
+        all_solved = all(r.start_state_solved for r in reports)
+        if verification:
+            self.verification_trials += 1
+            if all_solved:      # the team reached the terminal state
+                self.verified_in_a_row += 1
+                self.verification_steps += max(r.steps for r in reports)
+            else:
+                self.verification_failures += 1
+                self.verified_in_a_row = 0
+                self.verifying = False
         halt = self.halt_reason(reports, trial, elapsed)
-        # Unlabeled learners propose nothing, so their trials all start in s0.
-        self.next_start = choose_start_state(reports, self.game.start_state)
-        return TrialDecision(halt, trial + 1, self.next_start)
+        if halt is None and all_solved and self.verification_required and not self.verifying:
+            self.verifying, self.verified_in_a_row = True, 0
+        if self.verifying and halt is None:
+            self.next_start = self.game.start_state
+            self.commanded_kind = self.next_verification_kind()
+        else:
+            # Unlabeled learners propose nothing, so their trials all start in s0.
+            self.next_start = choose_start_state(reports, self.game.start_state)
+            self.commanded_kind = TrialKind.LEARN
+        return TrialDecision(halt, trial + 1, self.next_start, self.commanded_kind)
+
+    def next_verification_kind(self) -> TrialKind:
+        """Deployed and frozen in turn, so that the N-th (last) one in a row is frozen."""
+        remaining = self.verification_required - self.verified_in_a_row
+        return TrialKind.VERIFY if remaining % 2 == 1 else TrialKind.VERIFY_PLAY
 
     def halt_reason(self, reports: Sequence[TrialReport], trial: int, elapsed: float) -> str | None:
         budget = self.budget
-        if all(r.start_state_solved for r in reports):
+        if all(r.start_state_solved for r in reports) and self.verified_in_a_row >= self.verification_required:
             return HALT_SOLVED
         if budget.max_trials and trial >= budget.max_trials:
             return HALT_MAX_TRIALS
@@ -228,4 +284,6 @@ class TrialReferee:
             wall_s=wall_s, num_robots=self.game.num_robots,
             known_states=[r.known_states for r in sorted(reports, key=lambda r: r.robot)],
             solved_states=[r.solved_states for r in sorted(reports, key=lambda r: r.robot)],
-            final_policies_missing=sorted(final_policies_missing))
+            final_policies_missing=sorted(final_policies_missing),
+            verification_required=self.verification_required, verification_trials=self.verification_trials,
+            verification_failures=self.verification_failures, verification_steps=self.verification_steps)

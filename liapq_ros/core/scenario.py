@@ -98,7 +98,8 @@ def scenario_from_sections(sections: Sequence[ParameterSection],
         config.validate(game.num_robots)
     run = RunConfig(game=game, learners=learner_configs, world_seed=world["seed"],
                     max_trial_steps=world["max_trial_steps"], budget=budget_from_parameters(coordinator),
-                    algorithm=coordinator["algorithm"])
+                    algorithm=coordinator["algorithm"], verification_trials=coordinator["verification_trials"],
+                    deployment_episodes=coordinator["deployment_episodes"])
     return Scenario(world, tuple(learners), coordinator, run)
 
 

@@ -19,6 +19,11 @@ WORLD, LEARNER, COORDINATOR = "world", "learner", "coordinator"
 ALL_ROLES = (WORLD, LEARNER, COORDINATOR)
 ALGORITHMS = ("iapq", "liapq", "apq")
 RELAXATIONS = ("value_iteration", "q_learning")
+#: LIAPQ's Converged(s) (Definition 1, i): ``bellman`` adds LRTDP's Bellman-error test and
+#: backups to the paper's bound test; ``paper`` is the paper's test alone (core/learner.py).
+LABELINGS = ("bellman", "paper")
+#: What a run does: ``train`` learns; ``play`` deploys saved tables (SPEC section 6).
+MODES = ("train", "play")
 
 
 @dataclass(frozen=True)
@@ -149,6 +154,14 @@ SCHEMA: tuple[ParameterSpec, ...] = (
                   choices=RELAXATIONS),
     ParameterSpec("relaxation_episodes", "int", 2000, "Episodes of relaxation Q-learning",
                   (LEARNER,), 1, 10_000_000),
+    ParameterSpec("labeling", "string", "bellman", "LIAPQ's Converged(s): bellman (the paper's bound test plus "
+                  "LRTDP's Bellman-error test and backups on the learner's own experience) or paper (the "
+                  "paper's bound test alone)", (LEARNER,), choices=LABELINGS),
+    ParameterSpec("mode", "string", "train", "train: learn from scratch (or resume); play: load the tables "
+                  "(tables_dir, else output_dir) and deploy the team without learning", (LEARNER, COORDINATOR),
+                  choices=MODES),
+    ParameterSpec("tables_dir", "string", "", "mode play: the directory with robot_<index>_tables.npz "
+                  "('': output_dir)", (LEARNER,)),
     ParameterSpec("checkpoint_interval", "int", 100, "Save the learner's tables to output_dir every this "
                   "many trials (0: only at halt and on SIGINT/SIGTERM); live-tunable", (LEARNER,), 0, 2**62,
                   read_only=False),
@@ -163,6 +176,14 @@ SCHEMA: tuple[ParameterSpec, ...] = (
                   (COORDINATOR,), 0.0, 1e9),
     ParameterSpec("evaluation_interval", "int", 0, "Evaluate V^pi(s0) every this many trials (0: at halt only); "
                   "the learners publish their greedy policy then", (COORDINATOR,), 0, 2**62),
+    ParameterSpec("verification_trials", "int", 50, "Halt only after this many verification trials in a row "
+                  "(the learned team from s0, as deployed and as frozen, in turn) reached the goals; 0: the "
+                  "paper's halt at Definition 3", (COORDINATOR,), 0, 1_000_000),
+    ParameterSpec("deployment_episodes", "int", 200, "Episodes of the deployed team from s0: after training "
+                  "(success rate in the summary; 0: none), or the whole run in mode play",
+                  (COORDINATOR,), 0, 100_000_000),
+    ParameterSpec("step_rate", "double", 0.0, "Steps per second the world plays at most (0: as fast as the "
+                  "learners answer), e.g. 2 to watch a deployed team in RViz", (WORLD,), 0.0, 1e6),
     ParameterSpec("output_dir", "string", "", "Where results are written ('' : nowhere)",
                   (LEARNER, COORDINATOR)),
 )

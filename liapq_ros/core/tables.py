@@ -26,7 +26,8 @@ import numpy as np
 from .errors import OutputWriteError
 from .learner import AdaptivePlayQLearner, LabeledAdaptivePlayQLearner, LearnerConfig, StateRecord
 
-FORMAT_VERSION = 1
+#: 2: transition counts and reward sums (the empirical model), solved_at.
+FORMAT_VERSION = 2
 
 
 def learner_arrays(learner: AdaptivePlayQLearner, extra_meta: dict | None = None) -> dict[str, np.ndarray]:
@@ -39,6 +40,7 @@ def learner_arrays(learner: AdaptivePlayQLearner, extra_meta: dict | None = None
     updates = np.empty(shape, dtype=np.int64)
     history = np.full((len(states), memory), -1, dtype=np.int64)
     pr = np.empty((len(states), shape[1]))
+    reward_sums = np.empty(shape)
     transitions = []
     for i, record in enumerate(records):
         q[i] = record.q
@@ -46,11 +48,15 @@ def learner_arrays(learner: AdaptivePlayQLearner, extra_meta: dict | None = None
         window = list(record.history.window)
         history[i, :len(window)] = window
         pr[i] = record.new_successor_probability
+        reward_sums[i] = record.reward_sums
         for own, successors in enumerate(record.transitions):
             for nxt, others in successors.items():
                 for other in sorted(others):
-                    transitions.append((i, own, nxt, other))
-    solved = np.array(sorted(getattr(learner, "solved", ())), dtype=np.int64)
+                    transitions.append((i, own, nxt, other, others[other]))
+    solved_states = sorted(getattr(learner, "solved", ()))
+    solved = np.array(solved_states, dtype=np.int64)
+    solved_at_map = getattr(learner, "solved_at", {})
+    solved_at = np.array([solved_at_map.get(s, 0) for s in solved_states], dtype=np.int64)
     meta = {
         "format_version": FORMAT_VERSION,
         "config": asdict(learner.config),
@@ -63,8 +69,8 @@ def learner_arrays(learner: AdaptivePlayQLearner, extra_meta: dict | None = None
     arrays = {
         "states": states, "q": q, "updates": updates, "history": history,
         "new_successor_probability": pr,
-        "transitions": np.array(transitions, dtype=np.int64).reshape(-1, 4),
-        "solved": solved, "relaxation_q": learner.relaxation_q,
+        "transitions": np.array(transitions, dtype=np.int64).reshape(-1, 5),
+        "reward_sums": reward_sums, "solved": solved, "solved_at": solved_at, "relaxation_q": learner.relaxation_q,
     }
     meta["sha256"] = arrays_digest(arrays)
     arrays["meta"] = np.frombuffer(json.dumps(meta, default=int).encode(), dtype=np.uint8)
@@ -121,7 +127,8 @@ def load_checkpoint(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path}: meta is not JSON ({exc})") from None
     if meta.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: unsupported table format {meta.get('format_version')!r}")
+        raise ValueError(f"{path}: unsupported table format {meta.get('format_version')!r} (this version "
+                         f"reads format {FORMAT_VERSION}; tables of format 1 lack the transition counts)")
     missing = [name for name in _ARRAY_NAMES if name not in arrays]
     if missing:
         raise ValueError(f"{path}: missing {', '.join(missing)}")
@@ -131,8 +138,8 @@ def load_checkpoint(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
     return arrays, meta
 
 
-_ARRAY_NAMES = ("states", "q", "updates", "history", "new_successor_probability", "transitions", "solved",
-                "relaxation_q")
+_ARRAY_NAMES = ("states", "q", "updates", "history", "new_successor_probability", "transitions", "reward_sums",
+                "solved", "solved_at", "relaxation_q")
 
 
 def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
@@ -169,11 +176,13 @@ def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
             if other >= 0:
                 record.history.record(other)
         record.new_successor_probability[...] = arrays["new_successor_probability"][i]
+        record.reward_sums[...] = arrays["reward_sums"][i]
         learner.records[state] = record
-    for i, own, nxt, other in arrays["transitions"].tolist():
-        learner.records[int(states[i])].transitions[own].setdefault(nxt, set()).add(other)
+    for i, own, nxt, other, count in arrays["transitions"].tolist():
+        learner.records[int(states[i])].transitions[own].setdefault(nxt, {})[other] = count
     if isinstance(learner, LabeledAdaptivePlayQLearner):
         learner.solved = set(arrays["solved"].tolist())
+        learner.solved_at = dict(zip(arrays["solved"].tolist(), arrays["solved_at"].tolist()))
     learner.rng.bit_generator.state = meta["rng"]
     learner.stats.iterations = meta["iterations"]
     learner.stats.trials = meta["trials"]

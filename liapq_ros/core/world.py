@@ -2,23 +2,27 @@
 
 from __future__ import annotations
 
-from .errors import ParameterError
-
 from typing import Sequence
 
 import numpy as np
 
+from .errors import ParameterError
 from .game import GridGame
-from .protocol import NO_ACTION, ActionReply, StepObservation
+from .protocol import (NO_ACTION, VERIFICATION_LOOP_VISITS, ActionReply, StepObservation, TrialKind,
+                       TrialOutcome)
 
 
 class WorldSimulation:
     """
     Runs trials of the game: a start state, then one sampled step per set of replies.
 
-    A trial ends when the state is terminal, after ``max_trial_steps`` steps, or (LIAPQ)
-    when every learner replied that it stands in a state it has solved. The generator is
-    drawn only by :meth:`GridGame.sample_step`.
+    A trial ends when the state is terminal or after ``max_trial_steps`` steps; a learning
+    trial (LIAPQ) also when every learner replied that it stands in a state it has solved;
+    a verification trial also when a joint state comes back too often (a livelock, see
+    ``protocol.py``). The generator is drawn only by :meth:`GridGame.sample_step`.
+
+    ``iterations`` counts the joint steps the learners learn from: every step of a
+    learning trial, and every step of a verification trial that failed.
     """
 
     def __init__(self, game: GridGame, seed: int, max_trial_steps: int):
@@ -29,40 +33,80 @@ class WorldSimulation:
         self.rng = np.random.default_rng([seed, 0])
         self.trial = 0
         self.step = 0
+        self.kind = TrialKind.LEARN
         self.state = game.start_state
         self._terminal = game.terminal_state
         self.trial_over = True
         self.iterations = 0
+        self.steps_played = 0
+        self.outcome: TrialOutcome | None = None     # of the last trial that ended
+        self._visits: dict[int, int] = {}
+        self._played = 0
+        self._collisions = 0
+        self._return = 0.0
+        self._discount_power = 1.0
 
-    def start_trial(self, trial: int, start_state: int) -> StepObservation:
-        """Reset to ``start_state`` for ``trial``: step 0, no transition."""
-        self.trial, self.step, self.state = trial, 0, start_state
+    def begin_deployment(self, seed: int) -> None:
+        """Draw from the deployment stream ``[seed, 4]`` from now on (``core.deployment``)."""
+        self.rng = np.random.default_rng([seed, 4])
+
+    def start_trial(self, trial: int, start_state: int, kind: int = TrialKind.LEARN) -> StepObservation:
+        """Reset to ``start_state`` for ``trial`` of ``kind``: step 0, no transition."""
+        self.trial, self.step, self.state, self.kind = trial, 0, start_state, TrialKind(kind)
+        self._visits = {start_state: 1}
+        self._played, self._collisions, self._return, self._discount_power = 0, 0, 0.0, 1.0
         terminal = self.game.is_terminal(start_state)
         self.trial_over = terminal
         zeros = (0.0,) * self.game.num_robots
-        return StepObservation(trial, 0, start_state, NO_ACTION, zeros, start_state, terminal, terminal)
+        observation = StepObservation(trial, 0, start_state, NO_ACTION, zeros, start_state, terminal, terminal,
+                                      self.kind)
+        if terminal:
+            self._finish(terminal=True)
+        return observation
 
     def advance(self, replies: Sequence[ActionReply]) -> StepObservation:
         """Return the next observation, given every robot's reply to the current one (robot order)."""
         if self.trial_over:
             raise RuntimeError("advance() after the trial ended; call start_trial() first")
         game = self.game
+        kind = self.kind
         self.step += 1
-        for reply in replies:
-            if not reply.in_solved_state:
-                break
-        else:                                   # every robot stands in a state it has solved
-            self.trial_over = True
-            zeros = (0.0,) * game.num_robots
-            return StepObservation(self.trial, self.step, self.state, NO_ACTION, zeros, self.state,
-                                   False, True)
+        if kind == TrialKind.LEARN:
+            for reply in replies:
+                if not reply.in_solved_state:
+                    break
+            else:                                   # every robot stands in a state it has solved
+                self.trial_over = True
+                zeros = (0.0,) * game.num_robots
+                self._finish(terminal=False)
+                return StepObservation(self.trial, self.step, self.state, NO_ACTION, zeros, self.state,
+                                       False, True, kind)
         actions = [reply.action for reply in replies]
         next_state, rewards = game.sample_step(self.state, actions, self.rng)
         joint_action = game.encode_action(actions)
         terminal = next_state == self._terminal
         self.trial_over = terminal or self.step >= self.max_trial_steps
+        if kind.verifies and not self.trial_over:
+            visits = self._visits[next_state] = self._visits.get(next_state, 0) + 1
+            self.trial_over = visits > VERIFICATION_LOOP_VISITS
         observation = StepObservation(self.trial, self.step, self.state, joint_action, rewards, next_state,
-                                      terminal, self.trial_over)
+                                      terminal, self.trial_over, kind)
         self.state = next_state
-        self.iterations += 1
+        self.steps_played += 1
+        self._played += 1
+        if kind == TrialKind.LEARN:
+            self.iterations += 1
+        collision = game.collision_reward
+        if any(r == collision for r in rewards) and collision != game.step_reward:
+            self._collisions += 1
+        self._return += self._discount_power * (sum(rewards) / len(rewards))
+        self._discount_power *= game.discount
+        if self.trial_over:
+            self._finish(terminal)
         return observation
+
+    def _finish(self, terminal: bool) -> None:
+        if self.kind.verifies and not terminal:
+            self.iterations += self._played     # a failed verification trial is learned from
+        self.outcome = TrialOutcome(self.trial, int(self.kind), self._played, terminal, self._collisions,
+                                    self._return)

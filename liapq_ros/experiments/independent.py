@@ -27,7 +27,7 @@ import numpy as np
 
 from ..core.game import NUM_ACTIONS, GridGame
 from ..core.learner import LearnerConfig, LearnerStatistics
-from ..core.protocol import NO_STATE, ActionReply, StepObservation, TrialReport
+from ..core.protocol import NO_STATE, ActionReply, StepObservation, TrialKind, TrialReport
 from ..core.relaxation import solve_relaxation
 from ..core.schedules import SearchThenConverge
 
@@ -98,7 +98,21 @@ class IndependentQLearner:
         record.total_updates += 1
         self.stats.iterations += 1
 
+    def play(self, state: int) -> int:
+        """Deployed: the greedy action, ties broken by the generator (no exploration)."""
+        q = self.q_values(state)
+        best = np.flatnonzero(q >= q.max() - 1e-12)
+        return int(best[0]) if len(best) == 1 else int(best[self.rng.integers(len(best))])
+
+    def begin_deployment(self, seed: int) -> None:
+        self.rng = np.random.default_rng([seed, 4, self.robot])
+
     def handle(self, observation: StepObservation) -> ActionReply | TrialReport:
+        if observation.kind == TrialKind.PLAY:       # deployment: act, learn nothing
+            if observation.trial_end:
+                return self.end_trial(observation.trial)
+            return ActionReply(observation.trial, observation.step, self.robot, self.play(observation.next_state),
+                               self.game.is_terminal(observation.next_state))
         stats = self.stats
         if observation.step == 0:
             stats.trial_steps = 0

@@ -25,7 +25,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..core.engine import Engine, RunConfig
+from ..core.engine import DEFAULT_DEPLOYMENT_EPISODES, DEFAULT_VERIFICATION_TRIALS, Engine, RunConfig
 from ..core.evaluation import MAX_MODEL_ENTRIES, TeamOptimum, solve_team_optimum
 from ..core.game import GridGame
 from ..core.learner import LearnerConfig
@@ -62,6 +62,7 @@ class RunSpec:
     height: int = 8
     starts: tuple[tuple[int, int], ...] = ((0, 0), (7, 0))
     goals: tuple[tuple[int, int], ...] = ((7, 4), (0, 4))
+    obstacles: tuple[tuple[int, int], ...] = ()
     success_probability: float = 0.99
     step_reward: float = -0.04
     collision_reward: float = -0.3
@@ -80,9 +81,12 @@ class RunSpec:
     max_wall_time: float = 0.0
     checkpoints_per_decade: int = 12  # log-spaced V^pi(s0) checkpoints (0: final evaluation only)
     first_checkpoint: int = 10
+    labeling: str = "bellman"         # LIAPQ's Converged(s): bellman | paper
+    verification_trials: int = DEFAULT_VERIFICATION_TRIALS   # 0: the paper's halt
+    deployment_episodes: int = DEFAULT_DEPLOYMENT_EPISODES
 
     def game(self) -> GridGame:
-        return GridGame(self.width, self.height, self.starts, self.goals,
+        return GridGame(self.width, self.height, self.starts, self.goals, obstacles=frozenset(self.obstacles),
                         success_probability=self.success_probability, step_reward=self.step_reward,
                         collision_reward=self.collision_reward, discount=self.discount)
 
@@ -92,7 +96,8 @@ class RunSpec:
             robot_index=j, algorithm=core_algorithm, epsilon=self.epsilon, delta=self.delta,
             smoothing=self.smoothing, learning_rate=self.learning_rate,
             learning_rate_decay=self.learning_rate_decay, exploration=self.exploration,
-            memory=self.memory, sample_size=self.sample_size, seed=self.seed) for j in range(num_robots))
+            memory=self.memory, sample_size=self.sample_size, seed=self.seed, labeling=self.labeling)
+            for j in range(num_robots))
 
     def run_config(self) -> RunConfig:
         game = self.game()
@@ -100,7 +105,8 @@ class RunSpec:
                          max_trial_steps=self.max_trial_steps,
                          budget=Budget(max_trials=self.max_trials, max_iterations=self.max_iterations,
                                        max_wall_time=self.max_wall_time),
-                         algorithm=self.algorithm)
+                         algorithm=self.algorithm, verification_trials=self.verification_trials,
+                         deployment_episodes=self.deployment_episodes)
 
     @property
     def num_robots(self) -> int:
@@ -148,6 +154,10 @@ class RunOutcome:
     table_bytes: int                 # bytes of the Q and count arrays, summed over the learners
     peak_rss_mb: float               # the worker process's peak resident memory
     checkpoints: list[Checkpoint] = field(default_factory=list)
+    verification_trials: int = 0
+    verification_failures: int = 0
+    verification_steps: int = 0
+    deployment: dict | None = None      # DeploymentReport.to_json_dict(), None if not measured
     # The thinned per-trial series (the rows of the CSV), as arrays:
     rows_trial: np.ndarray | None = None
     rows_iterations: np.ndarray | None = None
@@ -316,7 +326,9 @@ def execute_run(spec: RunSpec, data_dir: str | None) -> RunOutcome:
         expected_steps_pi=summary.expected_steps_pi, reach_probability_pi=summary.reach_probability_pi,
         wall_s=summary.wall_s, eval_s=state["eval_s"], known_states=list(summary.known_states),
         solved_states=list(summary.solved_states), table_entries=entries, table_bytes=nbytes,
-        peak_rss_mb=rss_mb, checkpoints=checkpoints, csv_path=csv_path, **arrays)
+        peak_rss_mb=rss_mb, checkpoints=checkpoints, csv_path=csv_path,
+        verification_trials=summary.verification_trials, verification_failures=summary.verification_failures,
+        verification_steps=summary.verification_steps, deployment=summary.deployment, **arrays)
 
 
 def _final_evaluation(evaluator, game, learners, referee):
@@ -346,6 +358,8 @@ def drive(engine: Engine, progress, evaluate, optimum: TeamOptimum | None) -> tu
     evaluation = evaluate()
     referee.record_evaluation(evaluation)
     summary = referee.summary(engine.config.world_seed, halt_reason, evaluation, optimum, wall_s, reports)
+    if engine.config.deployment_episodes:
+        summary.deployment = engine.deploy(engine.config.deployment_episodes).to_json_dict()
     return summary, evaluation
 
 
