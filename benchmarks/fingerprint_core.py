@@ -31,6 +31,14 @@ Scenarios (seed 1 everywhere, the paper's parameters otherwise):
 * ``paper_iapq`` / ``paper_apq``: the same with IAPQ / APQ, 500 trials
 * ``paper_p08_liapq``: p = 0.8, LIAPQ, 2000 trials
 * ``three_6x6_liapq``: 6 x 6, robots (0,0)->(5,3), (5,0)->(0,3), (0,5)->(5,5), LIAPQ, 300 trials
+
+These five run LIAPQ as the paper has it (``labeling = paper``, no verification trials), so
+their hashes are those of the runs before the default rule changed. The default rule
+(Bellman-error labeling with backups, verification trials before the halt):
+
+* ``paper_liapq_default``: the paper scenario at p = 0.99, 3000 trials
+* ``corridor_liapq_default``: config/corridor.yaml's game (7 x 3, one-cell corridor), 6000 trials
+* ``three_6x6_liapq_default``: the three-robot game above, 300 trials
 """
 
 from __future__ import annotations
@@ -58,26 +66,41 @@ PAPER_GOALS = ((7, 4), (0, 4))
 QUICK_TRIALS = {"paper_apq": 50}
 
 
-def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int]]:
-    """Return name -> (game, algorithm, trials); ``quick``: :data:`QUICK_TRIALS` where given."""
+#: The paper's rule: Definition 1 alone, the halt at Definition 3.
+PAPER_RULE = {"labeling": "paper", "verification_trials": 0}
+#: The default rule (core/learner.py, core/referee.py).
+DEFAULT_RULE = {"labeling": "bellman", "verification_trials": 50}
+
+
+def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int, dict]]:
+    """Return name -> (game, algorithm, trials, rule); ``quick``: :data:`QUICK_TRIALS` where given."""
     paper = GridGame(8, 8, PAPER_STARTS, PAPER_GOALS, success_probability=0.99)
     paper_08 = GridGame(8, 8, PAPER_STARTS, PAPER_GOALS, success_probability=0.8)
     three = GridGame(6, 6, ((0, 0), (5, 0), (0, 5)), ((5, 3), (0, 3), (5, 5)), success_probability=0.99)
+    corridor = GridGame(7, 3, ((0, 1), (6, 1)), ((6, 1), (0, 1)),
+                        obstacles=frozenset({(2, 0), (3, 0), (4, 0), (2, 2), (3, 2), (4, 2)}), success_probability=0.95)
     full = {
-        "paper_liapq": (paper, "liapq", 3000),
-        "paper_iapq": (paper, "iapq", 500),
-        "paper_apq": (paper, "apq", 500),
-        "paper_p08_liapq": (paper_08, "liapq", 2000),
-        "three_6x6_liapq": (three, "liapq", 300),
+        "paper_liapq": (paper, "liapq", 3000, PAPER_RULE),
+        "paper_iapq": (paper, "iapq", 500, PAPER_RULE),
+        "paper_apq": (paper, "apq", 500, PAPER_RULE),
+        "paper_p08_liapq": (paper_08, "liapq", 2000, PAPER_RULE),
+        "three_6x6_liapq": (three, "liapq", 300, PAPER_RULE),
+        "paper_liapq_default": (paper, "liapq", 3000, DEFAULT_RULE),
+        "corridor_liapq_default": (corridor, "liapq", 6000, DEFAULT_RULE),
+        "three_6x6_liapq_default": (three, "liapq", 300, DEFAULT_RULE),
     }
     if not quick:
         return full
-    return {name: (game, algorithm, QUICK_TRIALS.get(name, trials)) for name, (game, algorithm, trials) in full.items()}
+    return {name: (game, algorithm, QUICK_TRIALS.get(name, trials), rule)
+            for name, (game, algorithm, trials, rule) in full.items()}
 
 
-def make_engine(game: GridGame, algorithm: str, trials: int, seed: int = 1) -> Engine:
-    learners = tuple(LearnerConfig(j, algorithm=algorithm, seed=seed) for j in range(game.num_robots))
-    return Engine(RunConfig(game, learners, world_seed=seed, budget=Budget(max_trials=trials)))
+def make_engine(game: GridGame, algorithm: str, trials: int, rule: dict, seed: int = 1) -> Engine:
+    """Return the engine of one scenario (no deployment episodes: the fingerprint is of learning)."""
+    learners = tuple(LearnerConfig(j, algorithm=algorithm, seed=seed, labeling=rule["labeling"])
+                     for j in range(game.num_robots))
+    return Engine(RunConfig(game, learners, world_seed=seed, budget=Budget(max_trials=trials),
+                            verification_trials=rule["verification_trials"], deployment_episodes=0))
 
 
 def _feed(h, *parts) -> None:
@@ -125,10 +148,10 @@ def run_learning_only(engine: Engine) -> None:
         decision = referee.decide(reports, 0.0)
 
 
-def run_scenario(game: GridGame, algorithm: str, trials: int,
+def run_scenario(game: GridGame, algorithm: str, trials: int, rule: dict,
                  learning_only: bool = False) -> tuple[str, int, float]:
     """(hash, learning iterations, seconds spent in the trials) of one scenario."""
-    engine = make_engine(game, algorithm, trials)
+    engine = make_engine(game, algorithm, trials, rule)
     marks = [time.process_time()]
     if learning_only:
         run_learning_only(engine)
@@ -149,10 +172,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     expected = json.loads(args.check.read_text()) if args.check else {}
     hashes, changed = {}, []
-    for name, (game, algorithm, trials) in scenarios(args.quick).items():
+    for name, (game, algorithm, trials, rule) in scenarios(args.quick).items():
         if args.only and name not in args.only:
             continue
-        digest, iterations, seconds = run_scenario(game, algorithm, trials, args.learning_only)
+        digest, iterations, seconds = run_scenario(game, algorithm, trials, rule, args.learning_only)
         hashes[name] = digest
         status = ""
         if name in expected:

@@ -5,6 +5,9 @@ The ``liapq`` command: the in-process engine and the ROS graph from one set of p
     liapq train     [--params-file F ...] [--set NAME=VALUE ...] [--max-trials N] [--out DIR] [--json]
     liapq launch    [--params-file F ...] [--set NAME=VALUE ...] [--out DIR] [--domain-id N] [--json]
     liapq reproduce [--figure 2|3|all] [--seeds N] [--jobs N] [--out DIR] [--quick]
+    liapq play      [--params-file F ...] [--set NAME=VALUE ...] --tables DIR [--episodes N] [--seed S]
+                    [--out DIR] [--json]
+    liapq trace     [--params-file F ...] [--set NAME=VALUE ...] --tables DIR [--state X0,Y0,X1,Y1,...] [--json]
 
 A user mistake (bad parameter or file) prints one line naming it and exits with status 2.
 """
@@ -75,6 +78,17 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--jobs", type=int, default=0, metavar="N", help="processes (0: one per core)")
     reproduce.add_argument("--out", metavar="DIR", default="docs")
     reproduce.add_argument("--quick", action="store_true", help="fewer seeds and smaller budgets")
+    play = sub.add_parser("play", help="deploy a trained team (saved tables) for episodes from s0")
+    _add_parameter_options(play)
+    play.add_argument("--tables", required=True, metavar="DIR", help="directory with robot_<j>_tables.npz")
+    play.add_argument("--episodes", type=int, metavar="N", help="episodes (default: deployment_episodes)")
+    play.add_argument("--seed", type=int, metavar="S", help="deployment seed (default: the run's seed)")
+    play.add_argument("--out", metavar="DIR", help="write play_summary.json and team.png")
+    trace = sub.add_parser("trace", help="why a trained team does what it does: its most likely path from s0, "
+                                         "and every learner's view of the states on it")
+    _add_parameter_options(trace)
+    trace.add_argument("--tables", required=True, metavar="DIR", help="directory with robot_<j>_tables.npz")
+    trace.add_argument("--state", metavar="X0,Y0,X1,Y1,...", help="show this joint state instead of the path's")
     return parser
 
 
@@ -148,12 +162,22 @@ def cmd_train(args) -> int:
         # The tables first, summary.json last: a run whose summary.json is there is complete.
         for learner in result.learners:
             save_learner(learner, learner_table_path(args.out, learner.robot))
+        _write_team_picture(args.out, scenario.run.game, result.learners, _picture_title(summary))
         write_run_outputs(args.out, summary, result.referee.records)
     if args.json:
         print(json.dumps(summary.to_json_dict()))
     else:
         print(format_summary(summary.to_json_dict()))
     return 130 if summary.halt_reason == "interrupted" else 0
+
+
+def _picture_title(summary) -> str:
+    d = summary.to_json_dict()
+    deployment = d.get("deployment") or {}
+    text = f"{d['algorithm']} seed {d['seed']}: V^pi(s0) {d['v_pi_start']:.4f}, P(reach) {d['reach_probability_pi']:.3f}"
+    if deployment:
+        text += f", deployed success {deployment['success_rate']:.3f}"
+    return text
 
 
 def cmd_launch(args) -> int:
@@ -168,7 +192,133 @@ def cmd_reproduce(args) -> int:
     return reproduce(args)
 
 
-COMMANDS = {"optimum": cmd_optimum, "train": cmd_train, "launch": cmd_launch, "reproduce": cmd_reproduce}
+def _load_team(args, scenario):
+    """The learners saved in ``args.tables`` for the scenario's game (ParameterError if not)."""
+    from pathlib import Path
+
+    from .core.results import learner_table_path
+    from .core.tables import load_learner
+
+    game = scenario.run.game
+    learners = []
+    for robot in range(game.num_robots):
+        path = learner_table_path(args.tables, robot)
+        if not Path(path).is_file():
+            raise ParameterError("--tables", f"{path} does not exist (train with --out {args.tables} first)")
+        try:
+            learners.append(load_learner(game, path))
+        except ValueError as exc:
+            raise ParameterError("--tables", str(exc)) from None
+    return learners
+
+
+def cmd_play(args) -> int:
+    from .core.deployment import deploy_team
+    from .core.engine import optimum_if_feasible
+    from .core.referee import TrialReferee
+    from .core.results import write_json
+
+    scenario = _load_scenario(args)
+    run = scenario.run
+    if args.episodes is not None and args.episodes < 1:
+        raise ParameterError("--episodes", f"must be an integer >= 1, got {args.episodes}")
+    episodes = args.episodes if args.episodes is not None else (run.deployment_episodes or 200)
+    seed = run.world_seed if args.seed is None else args.seed
+    learners = _load_team(args, scenario)
+    deployment = deploy_team(run.game, learners, episodes, seed, run.max_trial_steps)
+    referee = TrialReferee(run.game, run.run_algorithm, run.budget)
+    frozen = referee.evaluate([learner.policy_table() for learner in learners])
+    optimum = optimum_if_feasible(run.game)
+    result = {"episodes": episodes, "seed": seed, **deployment.to_json_dict(),
+              "v_pi_start": frozen.start_value, "reach_probability_pi": frozen.reach_probability,
+              "expected_steps_pi": frozen.expected_steps,
+              "v_star_start": None if optimum is None else optimum.start_value,
+              "expected_steps_star": None if optimum is None else optimum.expected_steps}
+    if args.out:
+        write_json(args.out, "play_summary.json", result)
+        _write_team_picture(args.out, run.game, learners, f"deployed: success {deployment.success_rate:.3f} "
+                                                          f"over {episodes} episodes")
+    if args.json:
+        print(json.dumps(_finite(result)))
+    else:
+        print(format_deployment(result))
+    return 0
+
+
+def format_deployment(r: dict) -> str:
+    """The text ``liapq play`` prints."""
+    def num(x, digits=3):
+        return "n/a" if x is None else f"{x:.{digits}f}"
+
+    return "\n".join([
+        f"deployed team, {r['episodes']} episodes from s0 (seed {r['seed']}):",
+        f"  success {r['successes']}/{r['episodes']} = {r['success_rate']:.3f} "
+        f"(95% CI {r['success_ci95_low']:.3f}-{r['success_ci95_high']:.3f})",
+        f"  mean steps of the arriving episodes {num(r['mean_steps'], 2)} (optimum {num(r['expected_steps_star'], 2)})",
+        f"  mean discounted return {r['mean_return']:.5f}   collisions per episode {r['collisions_per_episode']:.3f}",
+        f"frozen greedy policy: V^pi(s0) {num(r['v_pi_start'], 5)} (V*(s0) {num(r['v_star_start'], 5)}), "
+        f"P(reach) {num(r['reach_probability_pi'], 6)}"])
+
+
+def _finite(d: dict) -> dict:
+    import math
+
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
+def _write_team_picture(out_dir, game, learners, title: str) -> None:
+    from pathlib import Path
+
+    from .core.diagnostics import most_likely_path
+    from .picture import team_picture
+
+    team_picture(game, most_likely_path(game, learners), Path(out_dir) / "team.png", title)
+
+
+def cmd_trace(args) -> int:
+    from .core.diagnostics import format_view, learner_view, most_likely_path
+
+    scenario = _load_scenario(args)
+    game = scenario.run.game
+    learners = _load_team(args, scenario)
+    path = most_likely_path(game, learners)
+    if args.state:
+        try:
+            flat = [int(v) for v in args.state.split(",")]
+            cells = [(flat[i], flat[i + 1]) for i in range(0, len(flat), 2)]
+            if len(flat) != 2 * game.num_robots:
+                raise ValueError
+            states = [game.encode_state(cells)]
+        except (ValueError, IndexError):
+            raise ParameterError("--state", f"must be {game.num_robots} cells as X0,Y0,X1,Y1,..., "
+                                            f"got {args.state!r}") from None
+    else:
+        states = list(path.loop_states) or [s for s in path.states if s != game.terminal_state]
+    views = [[learner_view(learner, s) for learner in learners] for s in states]
+    if args.json:
+        print(json.dumps({"path": [[list(c) for c in game.decode_state(s)] for s in path.states],
+                          "reached_terminal": path.reached_terminal, "loop_start": path.loop_start,
+                          "states": views}))
+        return 0
+    from .core.game import ACTION_NAMES
+
+    print("most likely path of the frozen greedy policy from s0:")
+    for t, state in enumerate(path.states):
+        cells = " ".join(f"({x},{y})" for x, y in game.decode_state(state))
+        action = "".join(ACTION_NAMES[a] for a in path.actions[t]) if t < len(path.actions) else ""
+        print(f"  {t:3d}  {cells}  {action}")
+    print("  -> " + ("reaches the goals" if path.reached_terminal else
+                     f"loops from step {path.loop_start}" if path.loops else "has not arrived"))
+    for state, state_views in zip(states, views):
+        cells = " ".join(f"({x},{y})" for x, y in game.decode_state(state))
+        print(f"\njoint state {state} {cells}")
+        for view in state_views:
+            print(format_view(view))
+    return 0
+
+
+COMMANDS = {"optimum": cmd_optimum, "train": cmd_train, "launch": cmd_launch, "reproduce": cmd_reproduce,
+            "play": cmd_play, "trace": cmd_trace}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -35,7 +35,7 @@ FINGERPRINT = _fingerprint_module()
 
 def test_the_quick_set_is_the_full_baseline_where_it_runs_the_same_trials():
     assert set(QUICK) == set(FULL) == set(FINGERPRINT.scenarios(quick=True))
-    for name, (_, _, trials) in FINGERPRINT.scenarios(quick=True).items():
+    for name, (_, _, trials, _) in FINGERPRINT.scenarios(quick=True).items():
         if trials == FINGERPRINT.scenarios()[name][2]:
             assert QUICK[name] == FULL[name], name
     assert set(FINGERPRINT.QUICK_TRIALS) == {name for name in QUICK if QUICK[name] != FULL[name]}
@@ -43,7 +43,7 @@ def test_the_quick_set_is_the_full_baseline_where_it_runs_the_same_trials():
 
 @pytest.mark.parametrize("name", sorted(QUICK))
 def test_a_learning_run_matches_its_fingerprint(name):
-    game, algorithm, trials = FINGERPRINT.scenarios(quick=True)[name]
-    digest, iterations, _ = FINGERPRINT.run_scenario(game, algorithm, trials, learning_only=True)
+    game, algorithm, trials, rule = FINGERPRINT.scenarios(quick=True)[name]
+    digest, iterations, _ = FINGERPRINT.run_scenario(game, algorithm, trials, rule, learning_only=True)
     assert iterations > 0
     assert digest == QUICK[name], f"{name}: the learning run changed ({trials} trials, {iterations} iterations)"

@@ -149,5 +149,13 @@ def check_out_option(path: str | Path, option: str = "--out") -> Path:
         raise ParameterError(option, str(exc)) from None
 
 
+def write_json(out_dir: str | Path, name: str, data: dict) -> Path:
+    """Write ``data`` as ``out_dir/name`` (indented JSON, NaN and infinities as null) atomically."""
+    import math
+
+    clean = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in data.items()}
+    return atomic_write_text(Path(out_dir) / name, json.dumps(clean, indent=2, sort_keys=True) + "\n")
+
+
 def learner_table_path(out_dir: str | Path, robot: int) -> Path:
     return Path(out_dir) / f"robot_{robot}_tables.npz"

@@ -60,6 +60,7 @@ def learner_arrays(learner: AdaptivePlayQLearner, extra_meta: dict | None = None
     meta = {
         "format_version": FORMAT_VERSION,
         "config": asdict(learner.config),
+        "game": game_description(learner.game),
         "rng": learner.rng.bit_generator.state,
         "iterations": learner.stats.iterations,
         "trials": learner.stats.trials,
@@ -75,6 +76,14 @@ def learner_arrays(learner: AdaptivePlayQLearner, extra_meta: dict | None = None
     meta["sha256"] = arrays_digest(arrays)
     arrays["meta"] = np.frombuffer(json.dumps(meta, default=int).encode(), dtype=np.uint8)
     return arrays
+
+
+def game_description(game) -> dict:
+    """The game a table file was learned on (JSON-able), checked by :func:`load_learner`."""
+    return {"width": game.width, "height": game.height, "starts": [list(c) for c in game.starts],
+            "goals": [list(c) for c in game.goals], "obstacles": sorted(list(c) for c in game.obstacles),
+            "success_probability": game.success_probability, "step_reward": game.step_reward,
+            "collision_reward": game.collision_reward, "discount": game.discount}
 
 
 def arrays_digest(arrays: dict[str, np.ndarray]) -> str:
@@ -189,6 +198,28 @@ def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
     if isinstance(learner, LabeledAdaptivePlayQLearner):
         learner.invalidate_reachable()     # the records and labels were replaced
     return meta
+
+
+def load_learner(game, path: str | Path) -> AdaptivePlayQLearner:
+    """A learner rebuilt from a table file alone: its saved configuration, then its tables.
+
+    For deployment (``liapq play``, a learner node in mode ``play``): the file says how the
+    robot learned, ``game`` must be the game it learned (else ``ValueError`` naming the file).
+    """
+    from .learner import make_learner
+
+    _, meta = load_checkpoint(path)
+    saved_game = meta.get("game")
+    if saved_game != game_description(game):
+        raise ValueError(f"{path}: learned on another game ({saved_game}), not on this one "
+                         f"({game_description(game)})")
+    try:
+        config = LearnerConfig(**meta["config"])
+        learner = make_learner(game, config)
+    except (TypeError, ValueError) as exc:      # ParameterError is a ValueError
+        raise ValueError(f"{path}: the saved configuration does not fit this game ({exc})") from None
+    restore_learner(learner, path)
+    return learner
 
 
 class AtomicFile:
