@@ -174,7 +174,8 @@ def cmd_train(args) -> int:
 def _picture_title(summary) -> str:
     d = summary.to_json_dict()
     deployment = d.get("deployment") or {}
-    text = f"{d['algorithm']} seed {d['seed']}: V^pi(s0) {d['v_pi_start']:.4f}, P(reach) {d['reach_probability_pi']:.3f}"
+    text = (f"{d['algorithm']} seed {d['seed']}: V^pi(s0) {d['v_pi_start']:.4f}, "
+            f"P(reach) {d['reach_probability_pi']:.3f}")
     if deployment:
         text += f", deployed success {deployment['success_rate']:.3f}"
     return text
@@ -193,7 +194,7 @@ def cmd_reproduce(args) -> int:
 
 
 def _load_team(args, scenario):
-    """The learners saved in ``args.tables`` for the scenario's game (ParameterError if not)."""
+    """Load the learners saved in ``args.tables`` for the scenario's game (ParameterError if not)."""
     from pathlib import Path
 
     from .core.results import learner_table_path
@@ -246,7 +247,7 @@ def cmd_play(args) -> int:
 
 
 def format_deployment(r: dict) -> str:
-    """The text ``liapq play`` prints."""
+    """Format what ``liapq play`` prints."""
     def num(x, digits=3):
         return "n/a" if x is None else f"{x:.{digits}f}"
 
@@ -254,7 +255,8 @@ def format_deployment(r: dict) -> str:
         f"deployed team, {r['episodes']} episodes from s0 (seed {r['seed']}):",
         f"  success {r['successes']}/{r['episodes']} = {r['success_rate']:.3f} "
         f"(95% CI {r['success_ci95_low']:.3f}-{r['success_ci95_high']:.3f})",
-        f"  mean steps of the arriving episodes {num(r['mean_steps'], 2)} (optimum {num(r['expected_steps_star'], 2)})",
+        f"  mean steps of the arriving episodes {num(r['mean_steps'], 2)} "
+        f"(optimum {num(r['expected_steps_star'], 2)})",
         f"  mean discounted return {r['mean_return']:.5f}   collisions per episode {r['collisions_per_episode']:.3f}",
         f"frozen greedy policy: V^pi(s0) {num(r['v_pi_start'], 5)} (V*(s0) {num(r['v_star_start'], 5)}), "
         f"P(reach) {num(r['reach_probability_pi'], 6)}"])

@@ -14,12 +14,12 @@ import math
 import numpy as np
 import pytest
 
-from liapq_ros.core.deployment import deploy_team, summarize_outcomes, wilson_interval
+from liapq_ros.core.deployment import summarize_outcomes, wilson_interval
 from liapq_ros.core.diagnostics import learner_view, most_likely_path
 from liapq_ros.core.engine import Engine, RunConfig
 from liapq_ros.core.game import GridGame
 from liapq_ros.core.learner import LearnerConfig, make_learner
-from liapq_ros.core.protocol import VERIFICATION_LOOP_VISITS, ActionReply, TrialKind, TrialOutcome, TrialReport
+from liapq_ros.core.protocol import VERIFICATION_LOOP_VISITS, TrialKind, TrialOutcome, TrialReport
 from liapq_ros.core.referee import HALT_MAX_TRIALS, HALT_SOLVED, Budget, TrialReferee
 from liapq_ros.core.scenario import scenario_from_files
 from liapq_ros.core.tables import load_learner, save_learner
@@ -31,7 +31,7 @@ S1, S2, S3, TERMINAL = 1, 2, 3, 4
 
 
 def chain_game() -> GridGame:
-    """The labeling tests' chain: robot 1 sits on its goal (0,0), robot 0 goes (1,0) -> (4,0)."""
+    """Return the labeling tests' chain: robot 1 sits on its goal (0,0), robot 0 goes (1,0) -> (4,0)."""
     return GridGame(5, 1, ((1, 0), (0, 0)), ((4, 0), (0, 0)), success_probability=1.0, discount=0.9)
 
 
@@ -41,7 +41,8 @@ def chain_learner(labeling: str):
 
 
 def stale_chain(labeling: str):
-    """S2 learned while S3 looked good; then S3 turned out bad: S2's value is stale.
+    """
+    Return a learner whose S2 was learned while S3 looked good, then S3 turned out bad.
 
     40 x (S2, E) -> S3 with S3 unknown: Q(S2, E, W) = -0.04 + 0.9 Q*(S3, E) = -0.076 exactly.
     Then 40 x (S3, E) -> terminal with reward -0.3 (as if it always collided):
@@ -113,7 +114,8 @@ def door_game() -> GridGame:
 
 
 def deadlocked_team():
-    """Two learners that have labeled s0 solved and wait for each other there forever.
+    """
+    Return two learners that have labeled s0 solved and wait for each other there forever.
 
     Each one's history says the other steps towards the door (robot 1 W, robot 0 E), and a
     collision there cost -0.3; so each best-responds by waiting (a move into the edge: robot

@@ -1,4 +1,5 @@
-"""Deploying a learned team (SPEC section 6): episodes from s0, and what they show.
+"""
+Deploying a learned team (SPEC section 6): episodes from s0, and what they show.
 
 A deployed team acts as adaptive play does, without exploration and without learning:
 each robot samples its history H_j(s), best-responds to the sample and keeps updating
@@ -19,6 +20,7 @@ from .game import GridGame
 from .protocol import TrialKind, TrialOutcome
 from .world import WorldSimulation
 
+
 @dataclass(frozen=True)
 class DeploymentReport:
     """Monte Carlo statistics of deployment episodes from s0."""
@@ -34,7 +36,7 @@ class DeploymentReport:
 
     @property
     def deployable_rate(self) -> bool:
-        """The success-rate half of SPEC's "deployable" (rate >= 0.99)."""
+        """Return whether the success rate is SPEC's "deployable" one (>= 0.99)."""
         return self.success_rate >= 0.99
 
     def to_json_dict(self) -> dict:
@@ -45,7 +47,7 @@ class DeploymentReport:
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion (95 % for the default z)."""
+    """Return the Wilson score interval of a binomial proportion (95 % for the default z)."""
     if trials == 0:
         return 0.0, 1.0
     phat = successes / trials
@@ -56,7 +58,7 @@ def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054) -
 
 
 def summarize_outcomes(outcomes: Sequence[TrialOutcome]) -> DeploymentReport:
-    """The statistics of a sequence of deployment episodes (as the world saw them)."""
+    """Return the statistics of a sequence of deployment episodes (as the world saw them)."""
     episodes = len(outcomes)
     arrived = [o for o in outcomes if o.reached_terminal]
     low, high = wilson_interval(len(arrived), episodes)
@@ -69,13 +71,14 @@ def summarize_outcomes(outcomes: Sequence[TrialOutcome]) -> DeploymentReport:
 
 
 def deployment_world(game: GridGame, seed: int, max_trial_steps: int) -> WorldSimulation:
-    """A world drawing from the deployment stream ``[seed, 4]``."""
+    """Return a world that draws from the deployment stream ``[seed, 4]``."""
     world = WorldSimulation(game, seed, max_trial_steps)
     world.begin_deployment(seed)
     return world
 
 
-def play_episodes(world: WorldSimulation, learners: Sequence, episodes: int, first_trial: int = 1) -> list[TrialOutcome]:
+def play_episodes(world: WorldSimulation, learners: Sequence, episodes: int,
+                  first_trial: int = 1) -> list[TrialOutcome]:
     """Run ``episodes`` deployment episodes from s0 with ``learners`` (robot order)."""
     start = world.game.start_state
     outcomes = []

@@ -39,18 +39,19 @@ class JointPath:
 
     @property
     def loop_states(self) -> tuple[int, ...]:
-        """The states of the loop (empty when the path reaches the terminal state)."""
+        """Return the states of the loop (none when the path reaches the terminal state)."""
         return () if self.loop_start is None else self.states[self.loop_start:-1]
 
 
 def greedy_joint_actions(learners: Sequence, state: int) -> tuple[int, ...]:
-    """Every learner's greedy action in ``state`` (the frozen policy of SPEC section 5)."""
+    """Return every learner's greedy action in ``state`` (the frozen policy of SPEC section 5)."""
     return tuple(learner.greedy_action(state) for learner in learners)
 
 
 def most_likely_path(game: GridGame, learners: Sequence, start: int | None = None,
                      max_steps: int = 200) -> JointPath:
-    """Follow the greedy joint policy from ``start`` (s0), the most likely outcome each step.
+    """
+    Follow the greedy joint policy from ``start`` (s0), the most likely outcome each step.
 
     Ends at the terminal state, at the first state visited twice (the policy is
     deterministic, so the most likely path loops from there on), or after ``max_steps``.
@@ -75,7 +76,7 @@ def most_likely_path(game: GridGame, learners: Sequence, start: int | None = Non
 
 
 def learner_view(learner, state: int) -> dict:
-    """Everything that decides ``learner``'s greedy action and label in ``state`` (JSON-able)."""
+    """Collect what decides ``learner``'s greedy action and label in ``state`` (JSON-able)."""
     game = learner.game
     others = [k for k in range(game.num_robots) if k != learner.robot]
     record = learner.records.get(state)
@@ -107,7 +108,7 @@ def learner_view(learner, state: int) -> dict:
 
 
 def _others_names(other_action: int, count: int) -> str:
-    """The others' joint action index as action letters in robot order ("W", "EN")."""
+    """Return the others' joint action index as action letters in robot order ("W", "EN")."""
     names = []
     for _ in range(count):
         other_action, a = divmod(other_action, len(ACTION_NAMES))
@@ -116,7 +117,7 @@ def _others_names(other_action: int, count: int) -> str:
 
 
 def format_view(view: dict) -> str:
-    """A learner's view of one state as a few text lines (``liapq trace``)."""
+    """Format a learner's view of one state as a few text lines (``liapq trace``)."""
     lines = [f"  robot {view['robot']}: greedy {view['greedy_action']}, U(Pi_hat, a) = "
              + _vector(view["utilities"])]
     if not view["known"]:

@@ -79,7 +79,7 @@ def learner_arrays(learner: AdaptivePlayQLearner, extra_meta: dict | None = None
 
 
 def game_description(game) -> dict:
-    """The game a table file was learned on (JSON-able), checked by :func:`load_learner`."""
+    """Describe the game a table file was learned on (JSON-able), checked by :func:`load_learner`."""
     return {"width": game.width, "height": game.height, "starts": [list(c) for c in game.starts],
             "goals": [list(c) for c in game.goals], "obstacles": sorted(list(c) for c in game.obstacles),
             "success_probability": game.success_probability, "step_reward": game.step_reward,
@@ -201,7 +201,8 @@ def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
 
 
 def load_learner(game, path: str | Path) -> AdaptivePlayQLearner:
-    """A learner rebuilt from a table file alone: its saved configuration, then its tables.
+    """
+    Rebuild a learner from a table file alone: its saved configuration, then its tables.
 
     For deployment (``liapq play``, a learner node in mode ``play``): the file says how the
     robot learned, ``game`` must be the game it learned (else ``ValueError`` naming the file).
