@@ -105,10 +105,23 @@ def graph_commands(files: list[str], num_robots: int) -> list[tuple[str, list[st
     return commands
 
 
+def write_team_picture(scenario, tables_dir, output_dir, summary: dict, play: bool) -> None:
+    """Draw ``team.png`` in ``output_dir`` from the tables the run used or learned (if all are there)."""
+    from .console import team_picture_title, write_team_picture as draw  # noqa: PLC0415
+    from .core.results import learner_table_path
+    from .core.tables import load_learner
+
+    game = scenario.run.game
+    paths = [learner_table_path(tables_dir, j) for j in range(game.num_robots)]
+    if all(path.is_file() for path in paths):
+        learners = [load_learner(game, path) for path in paths]
+        draw(output_dir, game, learners, team_picture_title(summary, play))
+
+
 def launch_graph(args) -> int:
     """Run the graph for the CLI; validates every parameter before starting a process."""
-    from .console import format_summary, parameter_overrides
-    from .core.results import SUMMARY_JSON
+    from .console import format_deployment, format_summary, parameter_overrides
+    from .core.results import PLAY_SUMMARY_JSON, SUMMARY_JSON
 
     overrides = parameter_overrides(args)
     files = [str(Path(f).resolve()) for f in args.params_file] or [str(p) for p in default_parameter_files()]
@@ -134,13 +147,16 @@ def launch_graph(args) -> int:
     finally:
         if reservation is not None:
             reservation.release()
-    summary_path = Path(output_dir) / SUMMARY_JSON
+    play = scenario.coordinator["mode"] == "play"
+    summary_path = Path(output_dir) / (PLAY_SUMMARY_JSON if play else SUMMARY_JSON)
     if code == 0 and summary_path.is_file():
         summary = json.loads(summary_path.read_text())
+        tables_dir = (scenario.learners[0]["tables_dir"] or output_dir) if play else output_dir
+        write_team_picture(scenario, tables_dir, output_dir, summary, play)
         if args.json:
             print(json.dumps(summary))
         else:
-            print(format_summary(summary))
+            print(format_deployment(summary) if play else format_summary(summary))
             print(f"results in {output_dir}")
     elif code == 0:
         print(f"liapq launch: error: the coordinator exited without writing {summary_path}", file=sys.stderr)

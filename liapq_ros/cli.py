@@ -20,7 +20,8 @@ import sys
 import time
 from typing import Sequence
 
-from .console import format_summary, parameter_overrides as _overrides
+from .console import (finite_values, format_deployment, format_summary, parameter_overrides as _overrides,
+                      team_picture_title, write_team_picture)
 from .core.errors import OutputWriteError, ParameterError
 
 EXIT_USAGE = 2
@@ -162,23 +163,14 @@ def cmd_train(args) -> int:
         # The tables first, summary.json last: a run whose summary.json is there is complete.
         for learner in result.learners:
             save_learner(learner, learner_table_path(args.out, learner.robot))
-        _write_team_picture(args.out, scenario.run.game, result.learners, _picture_title(summary))
+        write_team_picture(args.out, scenario.run.game, result.learners,
+                           team_picture_title(summary.to_json_dict(), play=False))
         write_run_outputs(args.out, summary, result.referee.records)
     if args.json:
         print(json.dumps(summary.to_json_dict()))
     else:
         print(format_summary(summary.to_json_dict()))
     return 130 if summary.halt_reason == "interrupted" else 0
-
-
-def _picture_title(summary) -> str:
-    d = summary.to_json_dict()
-    deployment = d.get("deployment") or {}
-    text = (f"{d['algorithm']} seed {d['seed']}: V^pi(s0) {d['v_pi_start']:.4f}, "
-            f"P(reach) {d['reach_probability_pi']:.3f}")
-    if deployment:
-        text += f", deployed success {deployment['success_rate']:.3f}"
-    return text
 
 
 def cmd_launch(args) -> int:
@@ -214,67 +206,33 @@ def _load_team(args, scenario):
 
 
 def cmd_play(args) -> int:
-    from .core.deployment import deploy_team
+    from .core.deployment import deploy_team, play_summary
     from .core.engine import optimum_if_feasible
     from .core.referee import TrialReferee
-    from .core.results import write_json
+    from .core.results import PLAY_SUMMARY_JSON, write_json
 
     scenario = _load_scenario(args)
     run = scenario.run
     if args.episodes is not None and args.episodes < 1:
         raise ParameterError("--episodes", f"must be an integer >= 1, got {args.episodes}")
     episodes = args.episodes if args.episodes is not None else (run.deployment_episodes or 200)
-    seed = run.world_seed if args.seed is None else args.seed
     learners = _load_team(args, scenario)
-    deployment = deploy_team(run.game, learners, episodes, seed, run.max_trial_steps)
+    # Every node's own seed (as over ROS), or --seed for all of them.
+    seed = run.world_seed if args.seed is None else args.seed
+    learner_seeds = [c.seed for c in run.learners] if args.seed is None else [args.seed] * len(learners)
+    deployment = deploy_team(run.game, learners, episodes, seed, run.max_trial_steps, learner_seeds)
     referee = TrialReferee(run.game, run.run_algorithm, run.budget)
     frozen = referee.evaluate([learner.policy_table() for learner in learners])
     optimum = optimum_if_feasible(run.game)
-    result = {"episodes": episodes, "seed": seed, **deployment.to_json_dict(),
-              "v_pi_start": frozen.start_value, "reach_probability_pi": frozen.reach_probability,
-              "expected_steps_pi": frozen.expected_steps,
-              "v_star_start": None if optimum is None else optimum.start_value,
-              "expected_steps_star": None if optimum is None else optimum.expected_steps}
+    result = play_summary(seed, deployment, frozen, optimum)
     if args.out:
-        write_json(args.out, "play_summary.json", result)
-        _write_team_picture(args.out, run.game, learners, f"deployed: success {deployment.success_rate:.3f} "
-                                                          f"over {episodes} episodes")
+        write_json(args.out, PLAY_SUMMARY_JSON, result)
+        write_team_picture(args.out, run.game, learners, team_picture_title(result, play=True))
     if args.json:
-        print(json.dumps(_finite(result)))
+        print(json.dumps(finite_values(result)))
     else:
         print(format_deployment(result))
     return 0
-
-
-def format_deployment(r: dict) -> str:
-    """Format what ``liapq play`` prints."""
-    def num(x, digits=3):
-        return "n/a" if x is None else f"{x:.{digits}f}"
-
-    return "\n".join([
-        f"deployed team, {r['episodes']} episodes from s0 (seed {r['seed']}):",
-        f"  success {r['successes']}/{r['episodes']} = {r['success_rate']:.3f} "
-        f"(95% CI {r['success_ci95_low']:.3f}-{r['success_ci95_high']:.3f})",
-        f"  mean steps of the arriving episodes {num(r['mean_steps'], 2)} "
-        f"(optimum {num(r['expected_steps_star'], 2)})",
-        f"  mean discounted return {r['mean_return']:.5f}   collisions per episode {r['collisions_per_episode']:.3f}",
-        f"frozen greedy policy: V^pi(s0) {num(r['v_pi_start'], 5)} (V*(s0) {num(r['v_star_start'], 5)}), "
-        f"P(reach) {num(r['reach_probability_pi'], 6)}"])
-
-
-def _finite(d: dict) -> dict:
-    import math
-
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
-
-
-def _write_team_picture(out_dir, game, learners, title: str) -> None:
-    from pathlib import Path
-
-    from .core.diagnostics import most_likely_path
-    from .picture import team_picture
-
-    team_picture(game, most_likely_path(game, learners), Path(out_dir) / "team.png", title)
 
 
 def cmd_trace(args) -> int:

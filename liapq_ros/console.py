@@ -28,4 +28,54 @@ def format_summary(s: dict) -> str:
              f"P(reach terminal) {num(s['reach_probability_pi'], 6)}",
              f"expected steps: optimum {num(s['expected_steps_star'], 3)}  learned {num(s['expected_steps_pi'], 3)}",
              f"solved states per robot {s['solved_states']}  known states per robot {s['known_states']}"]
+    if s.get("verification_required"):
+        lines.append(f"verification: {s['verification_trials']} trials, {s['verification_failures']} failed, "
+                     f"{s['verification_steps']} steps (the halt needs {s['verification_required']} in a row)")
+    deployment = s.get("deployment")
+    if deployment:
+        lines.append(f"deployed team: success {deployment['successes']}/{deployment['episodes']} "
+                     f"(95% CI {deployment['success_ci95_low']:.3f}-{deployment['success_ci95_high']:.3f}), "
+                     f"mean steps {num(deployment['mean_steps'], 2)}, collisions per episode "
+                     f"{deployment['collisions_per_episode']:.3f}")
     return "\n".join(lines)
+
+
+def format_deployment(r: dict) -> str:
+    """Return the lines a deployment's result (``liapq play``, mode play) is printed as."""
+    def num(x, digits=3):
+        return "n/a" if x is None else f"{x:.{digits}f}"
+
+    return "\n".join([
+        f"deployed team, {r['episodes']} episodes from s0 (seed {r['seed']}):",
+        f"  success {r['successes']}/{r['episodes']} = {r['success_rate']:.3f} "
+        f"(95% CI {r['success_ci95_low']:.3f}-{r['success_ci95_high']:.3f})",
+        f"  mean steps of the arriving episodes {num(r['mean_steps'], 2)} "
+        f"(optimum {num(r['expected_steps_star'], 2)})",
+        f"  mean discounted return {r['mean_return']:.5f}   collisions per episode {r['collisions_per_episode']:.3f}",
+        f"frozen greedy policy: V^pi(s0) {num(r['v_pi_start'], 5)} (V*(s0) {num(r['v_star_start'], 5)}), "
+        f"P(reach) {num(r['reach_probability_pi'], 6)}"])
+
+
+def finite_values(d: dict) -> dict:
+    """Return ``d`` with NaN and infinite floats as None (JSON has no NaN)."""
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
+def team_picture_title(d: dict, play: bool) -> str:
+    """Return the title of ``team.png`` from a summary (or, ``play``, a deployment's result)."""
+    if play:
+        return f"deployed: success {d['success_rate']:.3f} over {d['episodes']} episodes"
+    text = f"{d['algorithm']} seed {d['seed']}: V^pi(s0) {d['v_pi_start']:.4f}, P(reach) {d['reach_probability_pi']:.3f}"
+    if d.get("deployment"):
+        text += f", deployed success {d['deployment']['success_rate']:.3f}"
+    return text
+
+
+def write_team_picture(out_dir, game, learners, title: str) -> None:
+    """Draw ``out_dir/team.png``: the most likely path of the learners' frozen greedy policy."""
+    from pathlib import Path
+
+    from .core.diagnostics import most_likely_path
+    from .picture import team_picture
+
+    team_picture(game, most_likely_path(game, learners), Path(out_dir) / "team.png", title)

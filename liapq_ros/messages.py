@@ -17,7 +17,7 @@ from typing import Sequence
 from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension
 
 from .core.game import NUM_ACTIONS, GridGame
-from .core.protocol import NO_ACTION, NO_STATE, ActionReply, StepObservation, TrialReport
+from .core.protocol import NO_ACTION, NO_STATE, ActionReply, StepObservation, TrialKind, TrialOutcome, TrialReport
 from .lockstep.checks import (HALT_REASONS, MalformedMessage, is_possible_outcome,  # noqa: F401 - re-exported
                               next_observation_problem, start_observation_problem)
 
@@ -30,11 +30,21 @@ def _labelled(msg, label: str, size: int):
 def step_label(num_robots: int) -> str:
     n = num_robots
     return (f"trial,step,state_xy[{2 * n}],actions[{n}],rewards[{n}],next_state_xy[{2 * n}],"
-            "terminal,trial_end")
+            "terminal,trial_end,kind")
 
 
 def step_size(num_robots: int) -> int:
-    return 4 + 6 * num_robots
+    return 5 + 6 * num_robots
+
+
+#: The trial kinds a message may carry (``core.protocol.TrialKind``).
+KINDS = tuple(int(k) for k in TrialKind)
+
+
+def _kind(value, name: str = "kind") -> TrialKind:
+    if value not in KINDS or (isinstance(value, float) and value != int(value)):
+        raise MalformedMessage(f"{name}={value!r} is not a trial kind (one of {', '.join(map(str, KINDS))})")
+    return TrialKind(int(value))
 
 
 def encode_step(game: GridGame, obs: StepObservation) -> Float64MultiArray:
@@ -44,7 +54,8 @@ def encode_step(game: GridGame, obs: StepObservation) -> Float64MultiArray:
     next_xy = [v for cell in game.decode_state(obs.next_state) for v in cell]
     actions = game.decode_action(obs.joint_action) if obs.has_transition else (NO_ACTION,) * n
     data = [float(obs.trial), float(obs.step), *map(float, state_xy), *map(float, actions),
-            *map(float, obs.rewards), *map(float, next_xy), float(obs.terminal), float(obs.trial_end)]
+            *map(float, obs.rewards), *map(float, next_xy), float(obs.terminal), float(obs.trial_end),
+            float(obs.kind)]
     return _labelled(Float64MultiArray(data=data), step_label(n), len(data))
 
 
@@ -83,6 +94,7 @@ def decode_step(game: GridGame, msg: Float64MultiArray) -> StepObservation:
     k += 2 * n
     terminal = _as_int(data[k], "terminal", 0, 1) == 1
     trial_end = _as_int(data[k + 1], "trial_end", 0, 1) == 1
+    kind = _kind(data[k + 2])
     if all(a == NO_ACTION for a in actions):
         joint_action = NO_ACTION
     elif any(a == NO_ACTION for a in actions):
@@ -91,7 +103,7 @@ def decode_step(game: GridGame, msg: Float64MultiArray) -> StepObservation:
         joint_action = game.encode_action(actions)
     if terminal != game.is_terminal(next_state):
         raise MalformedMessage("terminal flag does not match next_state")
-    return StepObservation(trial, step, state, joint_action, rewards, next_state, terminal, trial_end)
+    return StepObservation(trial, step, state, joint_action, rewards, next_state, terminal, trial_end, kind)
 
 
 ACTION_LABEL = "trial,step,robot,action,in_solved_state"
@@ -213,26 +225,52 @@ def decode_world_heartbeat(msg: Int64MultiArray) -> WorldHeartbeat:
     return WorldHeartbeat(*data)
 
 
-TRIAL_START_LABEL = "trial,start_state,start_state_xy[2n]"
+TRIAL_START_LABEL = "trial,start_state,start_state_xy[2n],kind"
 
 
-def encode_trial_start(game: GridGame, trial: int, start_state: int) -> Int64MultiArray:
-    """``/coordinator/trial_start``: the next trial and its start state (index and cells)."""
+def encode_trial_start(game: GridGame, trial: int, start_state: int, kind: int = TrialKind.LEARN) -> Int64MultiArray:
+    """``/coordinator/trial_start``: the next trial, its start state (index and cells) and its kind."""
     xy = [v for cell in game.decode_state(start_state) for v in cell]
-    data = [trial, start_state, *xy]
+    data = [trial, start_state, *xy, int(kind)]
     return _labelled(Int64MultiArray(data=data), TRIAL_START_LABEL, len(data))
 
 
-def decode_trial_start(game: GridGame, msg: Int64MultiArray) -> tuple[int, int]:
+def decode_trial_start(game: GridGame, msg: Int64MultiArray) -> tuple[int, int, TrialKind]:
+    """Return (trial, start state, kind) of a trial command."""
     data = list(msg.data)
-    if len(data) != 2 + 2 * game.num_robots:
-        raise MalformedMessage(f"trial start has {len(data)} values, expected {2 + 2 * game.num_robots}")
+    size = 3 + 2 * game.num_robots
+    if len(data) != size:
+        raise MalformedMessage(f"trial start has {len(data)} values, expected {size}")
     trial, state = data[0], data[1]
     if trial < 1 or not (0 <= state < game.num_joint_states):
         raise MalformedMessage(f"trial start {data} is out of range")
-    if _cells(game, [float(v) for v in data[2:]], "start_state") != state:
+    if _cells(game, [float(v) for v in data[2:-1]], "start_state") != state:
         raise MalformedMessage(f"trial start {data}: cells do not match the state index")
-    return trial, state
+    return trial, state, _kind(data[-1])
+
+
+TRIAL_OUTCOME_LABEL = "trial,kind,steps,reached_terminal,collisions,discounted_return"
+
+
+def encode_trial_outcome(outcome: TrialOutcome) -> Float64MultiArray:
+    """``/world/trial_outcome``: how a trial went, as the world saw it (deployment statistics)."""
+    data = [float(outcome.trial), float(outcome.kind), float(outcome.steps), float(outcome.reached_terminal),
+            float(outcome.collisions), float(outcome.discounted_return)]
+    return _labelled(Float64MultiArray(data=data), TRIAL_OUTCOME_LABEL, len(data))
+
+
+def decode_trial_outcome(msg: Float64MultiArray) -> TrialOutcome:
+    data = list(msg.data)
+    if len(data) != 6:
+        raise MalformedMessage(f"trial outcome has {len(data)} values, expected 6")
+    trial = _as_int(data[0], "trial", 1, 2**53)
+    kind = _kind(data[1])
+    steps = _as_int(data[2], "steps", 0, 2**53)
+    reached = _as_int(data[3], "reached_terminal", 0, 1) == 1
+    collisions = _as_int(data[4], "collisions", 0, 2**53)
+    if not math.isfinite(data[5]) or data[5] > 0.0 or collisions > steps:
+        raise MalformedMessage(f"trial outcome {data} has an out-of-range field")
+    return TrialOutcome(trial, int(kind), steps, reached, collisions, float(data[5]))
 
 
 POLICY_LABEL = "trial,robot,then pairs state,action"

@@ -37,17 +37,20 @@ class Graph:
 
     def __init__(self, **extra):
         self.world_values = values_of(WORLD, **extra)
-        learner_extra = {k: v for k, v in extra.items() if k not in ("max_trials", "evaluation_interval")}
+        coordinator_only = ("max_trials", "evaluation_interval", "verification_trials", "deployment_episodes")
+        learner_extra = {k: v for k, v in extra.items() if k not in coordinator_only}
         self.learner_values = values_of(LEARNER, **learner_extra)
         self.coordinator_values = values_of(COORDINATOR, **extra)
         self.game = game = game_from_parameters(self.world_values)
         self.world = WorldProtocol(game, self.world_values)
         self.learners = [
             LearnerProtocol(game, make_learner(game, learner_config_from_parameters(self.learner_values, j)),
-                            self.learner_values, instance=100 + j, started_ns=j, started_at=0.0)
+                            self.learner_values, instance=100 + j, started_ns=j, started_at=0.0,
+                            on_learning_over=lambda trial, j=j: self.final_policy(j, trial))
             for j in range(game.num_robots)]
         referee = TrialReferee(game, self.coordinator_values["algorithm"],
-                               budget_from_parameters(self.coordinator_values))
+                               budget_from_parameters(self.coordinator_values),
+                               verification_trials=self.coordinator_values["verification_trials"])
         self.coordinator = CoordinatorProtocol(game, referee, self.coordinator_values)
         self.queue: deque = deque()
         self.summary = None
@@ -75,6 +78,10 @@ class Graph:
             elif isinstance(output, Finish):
                 self.summary = output.summary
 
+    def final_policy(self, j: int, trial: int) -> None:
+        """What a learner node does when learning is over: publish its final policy."""
+        self.queue.append(("policy", j, trial, self.learners[j].learner.policy_table()))
+
     def learner_answer(self, j: int, answer) -> None:
         if answer is None:
             return
@@ -93,8 +100,9 @@ class Graph:
             if kind == "trial_start":
                 command = body[0]
                 for j, learner in enumerate(self.learners):
-                    self.learner_answer(j, learner.on_trial_start(command.trial, command.start_state))
-                self.observation(self.world.on_trial_start(command.trial, command.start_state, True, self.now))
+                    self.learner_answer(j, learner.on_trial_start(command.trial, command.start_state, command.kind))
+                self.observation(self.world.on_trial_start(command.trial, command.start_state, True, self.now,
+                                                           command.kind))
             elif kind == "step":
                 for j, learner in enumerate(self.learners):
                     self.learner_answer(j, learner.on_step(body[0]))
@@ -105,20 +113,29 @@ class Graph:
             elif kind == "policy":
                 j, trial, table = body
                 self.coordinator_outputs(self.coordinator.on_policy(j, trial, j, table, self.now))
+            elif kind == "outcome":
+                self.coordinator_outputs(self.coordinator.on_trial_outcome(body[0], self.now))
             elif kind == "halt":
                 self.world.on_halt(body[0])
                 for j, learner in enumerate(self.learners):
-                    if learner.on_halt(body[0]):
-                        self.queue.append(("policy", j, learner.last_reported_trial, learner.learner.policy_table()))
+                    if learner.on_halt(body[0]) and not learner.deploying:
+                        self.final_policy(j, learner.last_reported_trial)
         raise AssertionError("the run did not end")
 
     def observation(self, obs) -> None:
         if obs is not None:
             self.queue.append(("step", obs))
+            if obs.trial_end:       # the world node publishes the trial's outcome with it
+                self.queue.append(("outcome", self.world.simulation.outcome))
+
+
+PAPER_RULE = {"labeling": "paper", "verification_trials": 0, "deployment_episodes": 0}
 
 
 @pytest.mark.parametrize("extra", [{"algorithm": "liapq"}, {"algorithm": "liapq", "evaluation_interval": 50},
-                                   {"algorithm": "iapq", "max_trials": 120}])
+                                   {"algorithm": "iapq", "max_trials": 120},
+                                   {"algorithm": "liapq", **PAPER_RULE},
+                                   {"algorithm": "liapq", "evaluation_interval": 50, **PAPER_RULE}])
 def test_the_machines_driven_together_give_the_engines_run(extra):
     graph = Graph(**extra)
     graph.start()
@@ -128,8 +145,11 @@ def test_the_machines_driven_together_give_the_engines_run(extra):
     configs = tuple(learner_config_from_parameters(graph.learner_values, j) for j in range(graph.game.num_robots))
     engine = Engine(RunConfig(graph.game, configs, world_seed=TINY["seed"],
                               max_trial_steps=graph.world_values["max_trial_steps"],
-                              budget=budget_from_parameters(graph.coordinator_values)))
+                              budget=budget_from_parameters(graph.coordinator_values),
+                              verification_trials=graph.coordinator_values["verification_trials"],
+                              deployment_episodes=graph.coordinator_values["deployment_episodes"]))
     result = engine.run()
+    deployed = bool(graph.coordinator_values["deployment_episodes"])
     ours, theirs = graph.coordinator.referee.records, result.referee.records
     assert len(ours) == len(theirs) > 50
     for a, b in zip(ours, theirs):      # v_pi_start: nan unless evaluated, and nan != nan
@@ -140,12 +160,16 @@ def test_the_machines_driven_together_give_the_engines_run(extra):
         assert sorted(mine.learner.records) == sorted(engines.records)
         for state, record in engines.records.items():
             assert np.array_equal(mine.learner.records[state].q, record.q)
-        assert mine.learner.rng.bit_generator.state == engines.rng.bit_generator.state
-    assert graph.world.simulation.rng.bit_generator.state == engine.world.rng.bit_generator.state
+        if not deployed:        # a deployed team draws from its deployment streams afterwards
+            assert mine.learner.rng.bit_generator.state == engines.rng.bit_generator.state
+    if not deployed:
+        assert graph.world.simulation.rng.bit_generator.state == engine.world.rng.bit_generator.state
     expected = result.summary.to_json_dict()
     summary = graph.summary.to_json_dict()
-    for key in ("halted", "halt_reason", "trials", "iterations", "v_pi_start", "known_states", "solved_states"):
+    for key in ("halted", "halt_reason", "trials", "iterations", "v_pi_start", "known_states", "solved_states",
+                "verification_trials", "verification_failures", "verification_steps", "deployment"):
         assert summary[key] == expected[key], key
+    assert (summary["deployment"] is not None) == deployed
 
 
 # --------------------------------------------------------------------------------------
@@ -297,7 +321,9 @@ def report(trial: int, robot: int, solved: bool = False) -> TrialReport:
 def running_coordinator(**extra) -> CoordinatorProtocol:
     values = values_of(COORDINATOR, **extra)
     game = game_from_parameters(values)
-    coordinator = CoordinatorProtocol(game, TrialReferee(game, "liapq", budget_from_parameters(values)), values)
+    referee = TrialReferee(game, "liapq", budget_from_parameters(values),
+                           verification_trials=values["verification_trials"])
+    coordinator = CoordinatorProtocol(game, referee, values)
     assert coordinator.phase is CoordinatorPhase.WAITING_FOR_PEERS
     assert coordinator.on_report(0, report(0, 0), 10, now=0.0) == []        # a hello without a heartbeat
     assert coordinator.drops.out_of_protocol == 1
@@ -306,8 +332,9 @@ def running_coordinator(**extra) -> CoordinatorProtocol:
         coordinator.on_learner_heartbeat(j, 10 + j, now=0.0)
         coordinator.on_report(j, report(0, j), 10 + j, now=0.0)
     assert coordinator.on_timer(False, now=0.1) == []                       # nobody hears the commands yet
-    assert coordinator.on_timer(True, now=0.2) == [StartTrial(1, game.start_state)]
-    assert coordinator.phase is CoordinatorPhase.IN_TRIAL
+    (start,) = coordinator.on_timer(True, now=0.2)
+    assert (start.trial, start.start_state) == (1, game.start_state)
+    assert coordinator.phase is (CoordinatorPhase.DEPLOYING if values["mode"] == "play" else CoordinatorPhase.IN_TRIAL)
     return coordinator
 
 
@@ -347,7 +374,7 @@ def test_two_learners_heartbeating_for_one_robot_are_refused_after_a_while():
 
 
 def test_the_halt_waits_for_the_final_policies_then_evaluates_what_came():
-    coordinator = running_coordinator(max_trials=1)
+    coordinator = running_coordinator(max_trials=1, deployment_episodes=0)
     coordinator.on_report(0, report(1, 0), 10, now=1.0)
     outputs = coordinator.on_report(1, report(1, 1), 11, now=1.0)
     assert outputs == [Halt("max_trials")] and coordinator.phase is CoordinatorPhase.HALTING
@@ -356,3 +383,80 @@ def test_the_halt_waits_for_the_final_policies_then_evaluates_what_came():
     (finish,) = coordinator.on_timer(True, now=1.0 + FINAL_POLICY_TIMEOUT_S)
     assert isinstance(finish, Finish) and finish.summary.final_policies_missing == [1]
     assert finish.summary.halt_reason == "max_trials" and coordinator.phase is CoordinatorPhase.DONE
+
+
+# --------------------------------------------------------------------------------------
+# Trial kinds: verification, deployment, mode play
+# --------------------------------------------------------------------------------------
+def outcome(trial, steps=4, reached=True, collisions=0, ret=-0.1):
+    from liapq_ros.core.protocol import TrialKind, TrialOutcome
+
+    return TrialOutcome(trial, TrialKind.PLAY, steps, reached, collisions, ret)
+
+
+def test_learning_over_the_team_is_deployed_then_the_halt_counts_the_episodes():
+    from liapq_ros.core.protocol import TrialKind
+
+    coordinator = running_coordinator(max_trials=1, deployment_episodes=2)
+    coordinator.on_report(0, report(1, 0), 10, now=1.0)
+    outputs = coordinator.on_report(1, report(1, 1), 11, now=1.0)
+    s0 = coordinator.game.start_state
+    assert outputs == [StartTrial(2, s0, TrialKind.PLAY)] and coordinator.phase is CoordinatorPhase.DEPLOYING
+    assert coordinator.on_trial_outcome(outcome(2, steps=5), now=1.1) == []
+    coordinator.on_report(0, report(2, 0), 10, now=1.2)
+    assert coordinator.on_report(1, report(2, 1), 11, now=1.2) == [StartTrial(3, s0, TrialKind.PLAY)]
+    coordinator.on_report(0, report(3, 0), 10, now=1.3)
+    assert coordinator.on_report(1, report(3, 1), 11, now=1.3) == [Halt("max_trials")]
+    assert coordinator.on_policy(0, 1, 0, {}, now=1.4) == [] and coordinator.on_policy(1, 1, 1, {}, now=1.4) == []
+    (finish,) = coordinator.on_trial_outcome(outcome(3, steps=7, reached=False, collisions=2), now=1.5)
+    deployment = finish.summary.deployment
+    assert (deployment["episodes"], deployment["successes"], deployment["mean_steps"]) == (2, 1, 5.0)
+    assert deployment["collisions_per_episode"] == 1.0 and finish.summary.halt_reason == "max_trials"
+XX
+
+
+def test_in_mode_play_every_trial_is_an_episode_and_the_result_is_a_play_summary():
+    from liapq_ros.core.protocol import TrialKind
+
+    coordinator = running_coordinator(mode="play", deployment_episodes=1)
+    assert coordinator.trial == 1 and coordinator.deploying
+    coordinator.on_trial_outcome(outcome(1), now=1.0)
+    coordinator.on_report(0, report(1, 0), 10, now=1.0)
+    assert coordinator.on_report(1, report(1, 1), 11, now=1.0) == [Halt("episodes_played")]
+    coordinator.on_policy(0, 0, 0, {}, now=1.1)
+    (finish,) = coordinator.on_policy(1, 0, 1, {}, now=1.1)
+    assert finish.summary is None and finish.play["episodes"] == 1 and finish.play["success_rate"] == 1.0
+    assert set(finish.play) >= {"v_pi_start", "reach_probability_pi", "v_star_start", "seed"}
+    assert TrialKind.PLAY == 2
+
+
+def test_a_learner_takes_a_trial_only_of_the_commanded_kind():
+    from dataclasses import replace
+
+    from liapq_ros.core.protocol import TrialKind
+
+    learner = ready_learner()
+    game = learner.game
+    start = world_with_game().on_trial_start(1, game.start_state, ready=True, now=0.0)
+    learner.on_trial_start(1, game.start_state, TrialKind.VERIFY)
+    assert learner.on_step(start) is None                    # a learning step 0: not what was commanded
+    answer = learner.on_step(replace(start, kind=TrialKind.VERIFY))
+    assert answer is not None and answer.reply.action == learner.learner.greedy_action(game.start_state)
+
+
+def test_the_first_deployment_episode_ends_learning_once():
+    from dataclasses import replace
+
+    from liapq_ros.core.protocol import TrialKind
+
+    calls = []
+    learner = ready_learner()
+    learner.on_learning_over = calls.append
+    game = learner.game
+    world = world_with_game()
+    for trial in (1, 2):
+        learner.on_trial_start(trial, game.start_state, TrialKind.PLAY)
+        start = world.on_trial_start(trial, game.start_state, ready=True, now=0.0, kind=TrialKind.PLAY)
+        assert start.kind == TrialKind.PLAY and learner.on_step(start) is not None
+    assert calls == [0] and learner.deploying
+    assert world.deploying      # the world switched to its deployment stream at the first episode

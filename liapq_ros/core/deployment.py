@@ -5,8 +5,9 @@ A deployed team acts as adaptive play does, without exploration and without lear
 each robot samples its history H_j(s), best-responds to the sample and keeps updating
 H_j(s) from the joint actions it observes (:meth:`AdaptivePlayQLearner.play`). The
 episodes are trials of kind ``PLAY`` of the same lock-step protocol as training, so the
-in-process run and the ROS graph play the same episodes for the same seed. Randomness:
-the world's stream ``[seed, 4]`` and robot j's ``[seed, 4, j]``.
+in-process run and the ROS graph play the same episodes for the same seeds. Randomness:
+the world's stream ``[seed, 4]`` with the world's seed and robot j's ``[seed_j, 4, j]`` with
+robot j's own seed (the run's ``seed`` unless a robot's file sets its own).
 """
 
 from __future__ import annotations
@@ -70,6 +71,21 @@ def summarize_outcomes(outcomes: Sequence[TrialOutcome]) -> DeploymentReport:
         collisions_per_episode=mean([o.collisions for o in outcomes]))
 
 
+def play_summary(seed: int, deployment: DeploymentReport | None, evaluation, optimum) -> dict:
+    """
+    Return what deploying saved tables reports (``liapq play --json``, a graph in mode play).
+
+    The deployment statistics, and beside them the exact value of the frozen greedy policy
+    (``evaluation``, a ``PolicyEvaluation``) and the team optimum (None if unknown).
+    """
+    return {"episodes": deployment.episodes if deployment else 0, "seed": seed,
+            **(deployment.to_json_dict() if deployment else {}),
+            "v_pi_start": evaluation.start_value, "reach_probability_pi": evaluation.reach_probability,
+            "expected_steps_pi": evaluation.expected_steps,
+            "v_star_start": None if optimum is None else optimum.start_value,
+            "expected_steps_star": None if optimum is None else optimum.expected_steps}
+
+
 def deployment_world(game: GridGame, seed: int, max_trial_steps: int) -> WorldSimulation:
     """Return a world that draws from the deployment stream ``[seed, 4]``."""
     world = WorldSimulation(game, seed, max_trial_steps)
@@ -93,11 +109,17 @@ def play_episodes(world: WorldSimulation, learners: Sequence, episodes: int,
     return outcomes
 
 
-def deploy_team(game: GridGame, learners: Sequence, episodes: int, seed: int,
-                max_trial_steps: int) -> DeploymentReport:
-    """Deploy copies of trained ``learners`` (they stay as they are) for ``episodes`` episodes."""
+def deploy_team(game: GridGame, learners: Sequence, episodes: int, seed: int, max_trial_steps: int,
+                learner_seeds: Sequence[int] | None = None) -> DeploymentReport:
+    """
+    Deploy copies of trained ``learners`` (they stay as they are) for ``episodes`` episodes.
+
+    ``seed`` is the world's; robot j draws from ``learner_seeds[j]`` (default: its own
+    configured seed).
+    """
     team = [copy.deepcopy(learner) for learner in learners]
-    for learner in team:
-        learner.begin_deployment(seed)
+    seeds = [learner.config.seed for learner in team] if learner_seeds is None else list(learner_seeds)
+    for learner, learner_seed in zip(team, seeds):
+        learner.begin_deployment(learner_seed)
     world = deployment_world(game, seed, max_trial_steps)
     return summarize_outcomes(play_episodes(world, team, episodes))

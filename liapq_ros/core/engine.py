@@ -118,10 +118,16 @@ class Engine:
         return RunResult(summary, referee, self.learners, evaluation, optimum, deployment)
 
     def deploy(self, episodes: int, seed: int | None = None) -> DeploymentReport:
-        """Deploy copies of the learners for ``episodes`` episodes (``core.deployment``)."""
+        """
+        Deploy copies of the learners for ``episodes`` episodes (``core.deployment``).
+
+        Every node's own seed by default, as over ROS; ``seed`` replaces all of them.
+        """
         config = self.config
-        return deploy_team(config.game, self.learners, episodes, config.world_seed if seed is None else seed,
-                           config.max_trial_steps)
+        if seed is None:
+            return deploy_team(config.game, self.learners, episodes, config.world_seed, config.max_trial_steps)
+        return deploy_team(config.game, self.learners, episodes, seed, config.max_trial_steps,
+                           learner_seeds=[seed] * len(self.learners))
 
     def policy_tables(self) -> list[dict[int, int]]:
         return [learner.policy_table() for learner in self.learners]

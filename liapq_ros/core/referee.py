@@ -39,6 +39,8 @@ HALT_MAX_TRIALS = "max_trials"
 HALT_MAX_ITERATIONS = "max_iterations"
 HALT_MAX_WALL_TIME = "max_wall_time"
 HALT_INTERRUPTED = "interrupted"
+#: Mode play: the deployment episodes were played (nothing was learned).
+HALT_PLAYED = "episodes_played"
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ from .tables import AtomicFile, atomic_write_text, remove_stale_temporaries
 
 TRIALS_CSV = "trials.csv"
 SUMMARY_JSON = "summary.json"
+PLAY_SUMMARY_JSON = "play_summary.json"
 
 
 def trials_csv_text(records: Sequence[TrialRecord]) -> str:

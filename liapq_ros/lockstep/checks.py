@@ -14,12 +14,13 @@ from typing import Any, Mapping, Sequence
 
 from ..core.errors import ParameterError
 from ..core.game import GridGame
-from ..core.protocol import StepObservation
-from ..core.referee import HALT_INTERRUPTED, HALT_MAX_ITERATIONS, HALT_MAX_TRIALS, HALT_MAX_WALL_TIME, HALT_SOLVED
+from ..core.protocol import VERIFICATION_LOOP_VISITS, StepObservation, TrialKind
+from ..core.referee import (HALT_INTERRUPTED, HALT_MAX_ITERATIONS, HALT_MAX_TRIALS, HALT_MAX_WALL_TIME, HALT_PLAYED,
+                            HALT_SOLVED)
 from ..core.parameters import game_signature
 
 #: What ``/coordinator/halt`` may say; anything else is dropped as malformed.
-HALT_REASONS = (HALT_SOLVED, HALT_MAX_TRIALS, HALT_MAX_ITERATIONS, HALT_MAX_WALL_TIME, HALT_INTERRUPTED)
+HALT_REASONS = (HALT_SOLVED, HALT_MAX_TRIALS, HALT_MAX_ITERATIONS, HALT_MAX_WALL_TIME, HALT_INTERRUPTED, HALT_PLAYED)
 
 
 class MalformedMessage(ValueError):
@@ -41,22 +42,26 @@ def start_observation_problem(game: GridGame, obs: StepObservation) -> str | Non
 
 def next_observation_problem(game: GridGame, max_trial_steps: int, obs: StepObservation,
                              previous: StepObservation, robot: int, my_action: int,
-                             my_in_solved_state: bool) -> str | None:
+                             my_in_solved_state: bool, next_state_entries: int = 1) -> str | None:
     """
     Why ``obs`` cannot follow ``previous`` given this learner's reply, or None.
 
-    ``obs`` must continue the lock step: the same trial, the next step, starting where
-    ``previous`` ended, with the action this learner sent, and an outcome the game can
-    produce (a possible next state with its exact rewards). A message that passes is
-    indistinguishable from the world's own: without DDS security the topic is not
-    authenticated.
+    ``obs`` must continue the lock step: the same trial (and kind), the next step, starting
+    where ``previous`` ended, with the action this learner sent, and an outcome the game
+    can produce (a possible next state with its exact rewards). ``next_state_entries`` is
+    how often the trial has entered ``obs.next_state`` with this step (the start counts):
+    a verification trial also ends after more than ``VERIFICATION_LOOP_VISITS``. A message
+    that passes is indistinguishable from the world's own: without DDS security the topic
+    is not authenticated.
     """
-    if obs.trial != previous.trial or obs.step != previous.step + 1:
+    if obs.trial != previous.trial or obs.step != previous.step + 1 or obs.kind != previous.kind:
         return "not the next step of the trial"
     if obs.state != previous.next_state:
         return "does not start where the previous step ended"
     if not obs.has_transition:
         # The world stops a trial without a move only when every learner stands in a state it solved.
+        if obs.kind != TrialKind.LEARN:
+            return "a solved stop in a trial that is not a learning trial"
         if not my_in_solved_state:
             return "a solved stop although this learner did not say its state is solved"
         if obs.next_state != obs.state or any(r != 0.0 for r in obs.rewards) or obs.terminal or not obs.trial_end:
@@ -67,8 +72,9 @@ def next_observation_problem(game: GridGame, max_trial_steps: int, obs: StepObse
         return f"carries action {actions[robot]} for this robot, which sent {my_action}"
     if not is_possible_outcome(game, obs.state, actions, obs.next_state, obs.rewards):
         return "the next state and rewards are not a possible outcome of the joint action"
-    if obs.trial_end != (obs.terminal or obs.step >= max_trial_steps):
-        return "trial_end does not follow from the terminal state and max_trial_steps"
+    loop = TrialKind(obs.kind).verifies and next_state_entries > VERIFICATION_LOOP_VISITS
+    if obs.trial_end != (obs.terminal or obs.step >= max_trial_steps or loop):
+        return "trial_end does not follow from the terminal state, max_trial_steps and the loop rule"
     return None
 
 

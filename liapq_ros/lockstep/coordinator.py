@@ -1,4 +1,4 @@
-"""The coordinator's side of the lock step: trial 1, each trial's decision, aborts, the halt."""
+"""The coordinator's side of the lock step: trial 1, each trial's decision, aborts, deployment, the halt."""
 
 from __future__ import annotations
 
@@ -6,11 +6,13 @@ import enum
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
+from ..core.deployment import play_summary, summarize_outcomes
 from ..core.engine import optimum_if_feasible
 from ..core.errors import ParameterError
 from ..core.game import GridGame
-from ..core.protocol import TrialReport
-from ..core.referee import HALT_MAX_WALL_TIME, RunSummary, TrialDecision, TrialReferee
+from ..core.protocol import TrialKind, TrialOutcome, TrialReport
+from ..core.referee import (HALT_INTERRUPTED, HALT_MAX_WALL_TIME, HALT_PLAYED, RunSummary, TrialDecision,
+                            TrialReferee)
 from .drops import Drops
 from .world import Log, no_log
 
@@ -33,16 +35,18 @@ class CoordinatorPhase(enum.Enum):
     IN_TRIAL = "in_trial"                       # collecting the reports of the trial in progress
     DECIDING_WHEN_BACK = "deciding_when_back"   # every report is in; a peer is missing
     EVALUATING = "evaluating"                   # an evaluation checkpoint waits for the learners' policies
+    DEPLOYING = "deploying"                     # learning is over (or mode play): deployment episodes
     HALTING = "halting"                         # halted; waiting for the final policies
     DONE = "done"
 
 
 @dataclass(frozen=True)
 class StartTrial:
-    """Publish the command of ``trial`` in ``start_state``."""
+    """Publish the command of ``trial`` in ``start_state``, of ``kind``."""
 
     trial: int
     start_state: int
+    kind: TrialKind = TrialKind.LEARN
 
 
 @dataclass(frozen=True)
@@ -54,9 +58,10 @@ class Halt:
 
 @dataclass(frozen=True)
 class Finish:
-    """The run is over: write the results, then end."""
+    """The run is over: write the results (a training run's summary, or mode play's), then end."""
 
-    summary: RunSummary
+    summary: RunSummary | None
+    play: dict | None = None
 
 
 class CoordinatorProtocol:
@@ -71,6 +76,10 @@ class CoordinatorProtocol:
     * A peer that comes back as a new process aborts the trial in progress: the next trial
       number starts in the same start state.
     * No halt while a peer is missing (also not by the wall-time budget).
+    * When learning halts (not interrupted) and ``deployment_episodes`` > 0, the team is
+      deployed first: that many ``PLAY`` trials from s0 (the learners save their tables and
+      publish their final policies before the first), their outcomes from the world; the
+      halt follows. In mode ``play`` the whole run is deployment episodes.
 
     Each event returns the list of outputs (:class:`StartTrial`, :class:`Halt`,
     :class:`Finish`) for the node to carry out. ``missing`` and ``all_present`` are the
@@ -104,6 +113,12 @@ class CoordinatorProtocol:
         self.all_present = False
         self.done = False
         self.final_policies_missing: list[int] = []
+        self.play_mode = values.get("mode", "train") == "play"
+        self.episodes_wanted = values.get("deployment_episodes", 0)
+        self.deploying = False
+        self.learning_halt: str | None = None          # why learning ended, once it has
+        self.played: list[int] = []                    # deployment trials whose reports are all in
+        self.outcomes: dict[int, TrialOutcome] = {}    # trial -> the world's outcome (deployment)
 
     @property
     def phase(self) -> CoordinatorPhase:
@@ -116,7 +131,9 @@ class CoordinatorProtocol:
             return CoordinatorPhase.WAITING_FOR_PEERS
         if self.awaiting_policies_for is not None:
             return CoordinatorPhase.EVALUATING
-        return CoordinatorPhase.DECIDING_WHEN_BACK if self.pending_end else CoordinatorPhase.IN_TRIAL
+        if self.pending_end:
+            return CoordinatorPhase.DECIDING_WHEN_BACK
+        return CoordinatorPhase.DEPLOYING if self.deploying else CoordinatorPhase.IN_TRIAL
 
     # ----------------------------------------------------------------------------------
     # Peers: presence (liveliness), identity (instance ids)
@@ -204,6 +221,15 @@ class CoordinatorProtocol:
             outputs += self._try_finish(now)
         return outputs
 
+    def on_trial_outcome(self, outcome: TrialOutcome, now: float) -> list:
+        """Take the world's outcome of a trial (deployment episodes are counted from them)."""
+        if outcome.kind != TrialKind.PLAY or not self.deploying:
+            return []           # the learners' reports decide the other trials
+        self.outcomes[outcome.trial] = outcome
+        if self.halt_reason is not None:
+            return self._try_finish(now)
+        return []
+
     def on_timer(self, can_command: bool, now: float) -> list:
         """
         Start trial 1 when everyone is there, finish a halt, apply the wall-time budget.
@@ -218,13 +244,18 @@ class CoordinatorProtocol:
         if (self.trial == 0 and len(self.learner_instance) == self.game.num_robots and self.all_present
                 and can_command):
             self.start_time = now
-            self.log("info", "every learner is ready: trial 1")
-            outputs.append(self._start_trial(1, self.game.start_state))
+            if self.play_mode:
+                self.deploying = True
+                self.log("info", f"every learner is ready: {self.episodes_wanted} deployment episodes")
+                outputs.append(self._start_trial(1, self.game.start_state, TrialKind.PLAY))
+            else:
+                self.log("info", "every learner is ready: trial 1")
+                outputs.append(self._start_trial(1, self.game.start_state))
         if self.halt_reason is not None:
             outputs += self._try_finish(now)
         budget = self.referee.budget
-        if (self.halt_reason is None and self.start_time is not None and budget.max_wall_time and not self.missing
-                and now - self.start_time >= budget.max_wall_time + WALL_TIME_GRACE_S):
+        if (self.halt_reason is None and not self.deploying and self.start_time is not None and budget.max_wall_time
+                and not self.missing and now - self.start_time >= budget.max_wall_time + WALL_TIME_GRACE_S):
             # A trial that never ends cannot hold the wall-time budget hostage (but a missing
             # peer holds the halt: it may come back).
             outputs += self._begin_halt(HALT_MAX_WALL_TIME, now)
@@ -263,32 +294,49 @@ class CoordinatorProtocol:
             self.log("warning", f"evaluation after trial {self.awaiting_policies_for} skipped ({reason})")
             decision = self.next_decision
             self.awaiting_policies_for = self.next_decision = None
-            return [self._start_trial(decision.next_trial, decision.start_state)]
+            return [self._start_trial(decision.next_trial, decision.start_state, decision.kind)]
         self.aborted_trials += 1
         self.reports = {}
         self.pending_end = False
+        if self.deploying:      # a deployment episode starts again (the next number), from s0
+            self.log("warning", f"deployment trial {self.trial} aborted ({reason}); trial {self.trial + 1} starts")
+            return [self._start_trial(self.trial + 1, self.game.start_state, TrialKind.PLAY)]
         self.log("warning", f"trial {self.trial} aborted ({reason}); trial {self.trial + 1} starts in state "
                             f"{self.referee.next_start}")
-        return [self._start_trial(self.trial + 1, self.referee.next_start)]
+        return [self._start_trial(self.trial + 1, self.referee.next_start, self.referee.commanded_kind)]
 
     def _end_of_trial(self, now: float) -> list:
         reports = [self.reports[j] for j in range(self.game.num_robots)]
         self.reports = {}
+        if self.deploying:
+            self.played.append(self.trial)
+            if len(self.played) < self.episodes_wanted:
+                return [self._start_trial(self.trial + 1, self.game.start_state, TrialKind.PLAY)]
+            return self._begin_halt(self.learning_halt or HALT_PLAYED, now)
         self.last_reports = reports
         decision = self.referee.decide(reports, now - self.start_time)
         finished = decision.next_trial - 1
         if decision.halt_reason is not None:
+            if self.episodes_wanted and decision.halt_reason != HALT_INTERRUPTED:
+                # As in the in-process engine: the learned team is deployed before the halt.
+                self.learning_halt = decision.halt_reason
+                self.wall_s = now - self.start_time
+                self.deploying = True
+                self.log("info", f"learning over ({decision.halt_reason}) after {self.referee.trials_recorded} "
+                                 f"trials, {self.referee.iterations} iterations: {self.episodes_wanted} "
+                                 "deployment episodes")
+                return [self._start_trial(decision.next_trial, self.game.start_state, TrialKind.PLAY)]
             return self._begin_halt(decision.halt_reason, now)
         if self.referee.wants_evaluation(finished):
             # As in the in-process engine: evaluate this trial's policies before going on.
             self.awaiting_policies_for = finished
             self.next_decision = decision
             return self._try_checkpoint()
-        return [self._start_trial(decision.next_trial, decision.start_state)]
+        return [self._start_trial(decision.next_trial, decision.start_state, decision.kind)]
 
-    def _start_trial(self, trial: int, start_state: int) -> StartTrial:
+    def _start_trial(self, trial: int, start_state: int, kind: TrialKind = TrialKind.LEARN) -> StartTrial:
         self.trial = trial
-        return StartTrial(trial, start_state)
+        return StartTrial(trial, start_state, kind)
 
     def _policies_missing_for(self, trial: int, final: bool = False) -> list[int]:
         """
@@ -307,12 +355,13 @@ class CoordinatorProtocol:
         self.referee.record_evaluation(self.referee.evaluate(tables))
         decision = self.next_decision
         self.awaiting_policies_for = self.next_decision = None
-        return [self._start_trial(decision.next_trial, decision.start_state)]
+        return [self._start_trial(decision.next_trial, decision.start_state, decision.kind)]
 
     def _begin_halt(self, reason: str, now: float) -> list:
         self.halt_reason = reason
         self.halt_time = now
-        self.wall_s = now - (self.start_time if self.start_time is not None else now)
+        if self.learning_halt is None:      # else: the learning's wall time, as in the engine
+            self.wall_s = now - (self.start_time if self.start_time is not None else now)
         self.log("info", f"halt: {reason} after {self.referee.trials_recorded} trials, "
                          f"{self.referee.iterations} iterations")
         return [Halt(reason), *self._try_finish(now)]
@@ -323,18 +372,31 @@ class CoordinatorProtocol:
         records = self.referee.records
         final_trial = records[-1].trial if records else 0     # every learner's last report
         missing = self._policies_missing_for(final_trial, final=True)
-        if missing:
+        unplayed = [t for t in self.played if t not in self.outcomes]
+        if missing or unplayed:
             if now - self.halt_time < FINAL_POLICY_TIMEOUT_S:
                 return []
-            self.log("error", f"no final policy from robot {', '.join(map(str, missing))} in "
-                              f"{FINAL_POLICY_TIMEOUT_S:.0f} s; evaluating what arrived (summary: "
-                              "final_policies_missing)")
+            if missing:
+                self.log("error", f"no final policy from robot {', '.join(map(str, missing))} in "
+                                  f"{FINAL_POLICY_TIMEOUT_S:.0f} s; evaluating what arrived (summary: "
+                                  "final_policies_missing)")
+            if unplayed:
+                self.log("error", f"no outcome of deployment trial(s) {unplayed} from the world in "
+                                  f"{FINAL_POLICY_TIMEOUT_S:.0f} s; they are not counted")
         tables = [self.policies.get(j, (0, {}))[1] for j in range(self.game.num_robots)]
         evaluation = self.referee.evaluate(tables)
-        self.referee.record_evaluation(evaluation)
-        summary = self.referee.summary(self.values["seed"], self.halt_reason, evaluation,
-                                       optimum_if_feasible(self.game), self.wall_s, self.last_reports,
-                                       final_policies_missing=missing)
-        self.referee.flush_records()
+        optimum = optimum_if_feasible(self.game)
+        deployment = None
+        if self.played:
+            deployment = summarize_outcomes([self.outcomes[t] for t in self.played if t in self.outcomes])
         self.done = True
+        if self.play_mode:
+            return [Finish(None, play_summary(self.values["seed"], deployment, evaluation, optimum))]
+        self.referee.record_evaluation(evaluation)
+        summary = self.referee.summary(self.values["seed"], self.halt_reason, evaluation, optimum, self.wall_s,
+                                       self.last_reports, final_policies_missing=missing)
+        if deployment is not None:
+            summary.deployment = deployment.to_json_dict()
+        self.referee.flush_records()
         return [Finish(summary)]
+

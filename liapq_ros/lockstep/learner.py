@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from ..core.errors import ParameterError
 from ..core.game import GridGame
-from ..core.protocol import NO_STATE, ActionReply, StepObservation, TrialReport
+from ..core.protocol import NO_STATE, ActionReply, StepObservation, TrialKind, TrialReport
 from .checks import (HALT_REASONS, MalformedMessage, compare_game_parameters, next_observation_problem,
                      start_observation_problem)
 from .drops import Drops
@@ -52,12 +52,19 @@ class LearnerProtocol:
     * A repeat of the last observation is answered with the cached reply; a different
       observation for the same step is dropped.
 
+    * A trial's kind (``core.protocol.TrialKind``) is the command's, and every observation
+      of the trial carries it. The first deployment trial (``PLAY``) ends learning: before
+      its step 0 is answered, ``on_learning_over(last reported trial)`` runs (the node
+      saves the tables and publishes the final policy) and the learner switches to its
+      deployment stream (``core.deployment``).
+
     ``learner`` is a core learner (``handle``, ``stats``, ``start_state_solved``, ...): a
     learner that acts without learning fits the same place.
     """
 
     def __init__(self, game: GridGame, learner, values: Mapping[str, Any], instance: int, started_ns: int,
-                 started_at: float, drops: Drops | None = None, log: Log = no_log):
+                 started_at: float, drops: Drops | None = None, log: Log = no_log,
+                 on_learning_over: Callable[[int], None] | None = None):
         self.game = game
         self.learner = learner
         self.robot = learner.robot
@@ -81,9 +88,12 @@ class LearnerProtocol:
         self.last_reply: ActionReply | TrialReport | None = None
         self.last_action = -1
         self.last_in_solved = False
-        self.commanded: dict[int, int] = {}                         # trial -> start state
+        self.commanded: dict[int, tuple[int, TrialKind]] = {}       # trial -> (start state, kind)
+        self.entries: dict[int, int] = {}                           # joint state -> entries in this trial
+        self.on_learning_over = on_learning_over
+        self.deploying = False
         self.last_command: int | None = None                       # the last trial commanded
-        self.early: dict[tuple[int, int], StepObservation] = {}    # step 0 before its command
+        self.early: dict[tuple[int, int, TrialKind], StepObservation] = {}   # step 0 before its command
         self.partner_instances: dict[int, int] = {}
         self.dirty = False                          # learned since the last checkpoint
         self.resent = 0
@@ -170,8 +180,8 @@ class LearnerProtocol:
     # ----------------------------------------------------------------------------------
     # The lock step
     # ----------------------------------------------------------------------------------
-    def on_trial_start(self, trial: int, start_state: int) -> Answer | None:
-        """Take the coordinator's command for ``trial``: its step 0 will be accepted."""
+    def on_trial_start(self, trial: int, start_state: int, kind: TrialKind = TrialKind.LEARN) -> Answer | None:
+        """Take the coordinator's command for ``trial`` of ``kind``: its step 0 will be accepted."""
         # The coordinator numbers trials one after the other (an aborted trial's successor
         # too), and this learner reads every command: anything else is not the coordinator's.
         # A learner that has seen no command yet (a restart) joins at any number.
@@ -180,11 +190,11 @@ class LearnerProtocol:
             self.drops.drop_out_of_protocol("not the next trial command")
             return None
         self.last_command = trial
-        self.commanded[trial] = start_state
+        self.commanded[trial] = (start_state, TrialKind(kind))
         while len(self.commanded) > MAX_PENDING:
             del self.commanded[max(self.commanded)]
             self.drops.drop_out_of_protocol("too many commands")
-        obs = self.early.pop((trial, start_state), None)
+        obs = self.early.pop((trial, start_state, TrialKind(kind)), None)
         if obs is not None and not self.halted:
             return self._take_start(obs)
         return None
@@ -207,11 +217,13 @@ class LearnerProtocol:
                 self.drops.drop_out_of_protocol("not a new trial's step 0")
                 return None
             return self._take_start(obs)
+        entries = self.entries.get(obs.next_state, 0) + 1
         if not self.trial_open or next_observation_problem(
                 self.game, self.max_trial_steps, obs, last, self.robot, self.last_action,
-                self.last_in_solved) is not None:
+                self.last_in_solved, entries) is not None:
             self.drops.drop_out_of_protocol("does not continue the lock step")
             return None
+        self.entries[obs.next_state] = entries
         return self._answer(obs)
 
     def on_halt(self, reason: str) -> bool:
@@ -238,10 +250,10 @@ class LearnerProtocol:
         }
 
     def _take_start(self, obs: StepObservation) -> Answer | None:
-        if self.commanded.get(obs.trial) != obs.state:
+        if self.commanded.get(obs.trial) != (obs.state, obs.kind):
             # Another start than commanded: a fake step 0, or a fake command that the real
             # one will replace. Keep it until a command for it comes (bounded).
-            self.early[(obs.trial, obs.state)] = obs
+            self.early[(obs.trial, obs.state, TrialKind(obs.kind))] = obs
             while len(self.early) > MAX_PENDING:
                 del self.early[max(self.early)]
                 self.drops.drop_out_of_protocol("too many early step 0s")
@@ -257,6 +269,12 @@ class LearnerProtocol:
         for key in [k for k in self.early if k[0] <= obs.trial]:
             del self.early[key]
             self.drops.drop_out_of_protocol("an early step 0 of a past trial")
+        self.entries = {obs.state: 1}
+        if obs.kind == TrialKind.PLAY and not self.deploying:
+            self.deploying = True
+            if self.on_learning_over is not None:
+                self.on_learning_over(self.last_reported_trial)
+            self.learner.begin_deployment(self.values["seed"])
         return self._answer(obs)
 
     def _answer(self, obs: StepObservation) -> Answer:
@@ -269,6 +287,8 @@ class LearnerProtocol:
             self.last_action, self.last_in_solved = reply.action, reply.in_solved_state
             return Answer(reply)
         self.trial_open = False
+        if self.deploying:      # a deployment episode: nothing learned, nothing to save
+            return Answer(reply)
         self.last_reported_trial = reply.trial
         return Answer(reply,
                       publish_policy=bool(self.evaluation_interval) and reply.trial % self.evaluation_interval == 0,

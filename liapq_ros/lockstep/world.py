@@ -8,7 +8,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 from ..core.errors import ParameterError
 from ..core.game import GridGame
-from ..core.protocol import ActionReply, StepObservation
+from ..core.protocol import ActionReply, StepObservation, TrialKind
 from ..core.world import WorldSimulation
 from .checks import HALT_REASONS, MalformedMessage, compare_game_parameters
 from .drops import Drops
@@ -38,7 +38,9 @@ class WorldProtocol:
     What the world accepts and sends.
 
     * A trial command only for the trial after its last one (any trial once, after a
-      restart); a command while a trial is in progress aborts it.
+      restart); a command while a trial is in progress aborts it. The command's kind
+      (``core.protocol.TrialKind``) goes with every observation of the trial; the first
+      deployment trial switches the world to its deployment stream (``core.deployment``).
     * A trial starts when its command is in, the game is checked and every learner is
       there (``ready``: alive and matched); its step 0 is the first observation.
     * An action only from robot j on robot j's topic, for the current (trial, step), the
@@ -57,7 +59,8 @@ class WorldProtocol:
         self.log = log
         self.game_checked = False
         self.halted = False
-        self.pending_start: tuple[int, int] | None = None
+        self.pending_start: tuple[int, int, TrialKind] | None = None
+        self.deploying = False
         self.observation: StepObservation | None = None
         self.replies: list[ActionReply | None] = [None] * game.num_robots
         self.last_publish = -math.inf
@@ -97,8 +100,9 @@ class WorldProtocol:
             self.log("info", f"{game.width} x {game.height} grid, {game.num_robots} robots, "
                              f"p = {game.success_probability}, seed {self.values['seed']}")
 
-    def on_trial_start(self, trial: int, start_state: int, ready: bool, now: float) -> StepObservation | None:
-        """Take the coordinator's command for ``trial`` (started at once if ``ready``)."""
+    def on_trial_start(self, trial: int, start_state: int, ready: bool, now: float,
+                       kind: TrialKind = TrialKind.LEARN) -> StepObservation | None:
+        """Take the coordinator's command for ``trial`` of ``kind`` (started at once if ``ready``)."""
         # Trial numbers come from the coordinator and go up by one, also after an aborted
         # trial; a world that has not run a trial yet (a restart) joins at any number.
         current = self.pending_start[0] if self.pending_start is not None else self.simulation.trial
@@ -109,16 +113,19 @@ class WorldProtocol:
             self.aborted_trials += 1
             self.log("warning", f"trial {current} aborted by the coordinator; trial {trial} starts")
         self.observation = None
-        self.pending_start = (trial, start_state)
+        self.pending_start = (trial, start_state, TrialKind(kind))
         return self.try_start(ready, now)
 
     def try_start(self, ready: bool, now: float) -> StepObservation | None:
         """Start the commanded trial if the game is checked and every learner is ``ready``."""
         if self.pending_start is None or not self.game_checked or not ready or self.halted:
             return None
-        trial, start_state = self.pending_start
+        trial, start_state, kind = self.pending_start
         self.pending_start = None
-        return self._next(self.simulation.start_trial(trial, start_state), now)
+        if kind == TrialKind.PLAY and not self.deploying:
+            self.deploying = True
+            self.simulation.begin_deployment(self.values["seed"])
+        return self._next(self.simulation.start_trial(trial, start_state, kind), now)
 
     def on_action(self, robot: int, reply: ActionReply, now: float) -> StepObservation | None:
         """Take robot ``robot``'s action (heard on its topic); the next observation once all are in."""

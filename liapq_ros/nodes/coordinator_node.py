@@ -6,9 +6,12 @@ The coordinator node: the referee of the trials and the stopping criterion (Defi
 It publishes the game parameters (latched) so that every node checks it runs the same
 game, and carries the messages of :class:`liapq_ros.lockstep.CoordinatorProtocol`: trial 1
 once every learner said it is ready and the world is there, each next trial's start
-state or the halt after every trial's reports, aborts when a peer restarts. At halt it
-publishes ``/coordinator/halt`` (latched), evaluates the learned joint policy exactly,
-writes ``summary.json`` and ``trials.csv`` to ``output_dir``, and exits 0. ``trials.csv``
+state or the halt after every trial's reports, aborts when a peer restarts. When learning
+halts it deploys the team for ``deployment_episodes`` episodes (their outcomes come from
+``/world/trial_outcome``); then it publishes ``/coordinator/halt`` (latched), evaluates the
+learned joint policy exactly, writes ``summary.json`` and ``trials.csv`` to ``output_dir``,
+and exits 0. In ``mode: play`` the run is the deployment episodes alone, and the result
+is ``play_summary.json`` (the keys of ``liapq play --json``). ``trials.csv``
 is streamed a row per trial to a temporary file that the halt turns into ``trials.csv``,
 so memory does not grow with the number of trials. Every peer's heartbeat is watched (QoS
 liveliness): a peer whose lease expired is reported missing (log and
@@ -22,21 +25,22 @@ import json
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from std_msgs.msg import Bool, Int64MultiArray, String
+from std_msgs.msg import Bool, Float64MultiArray, Int64MultiArray, String
 
 from ..core.errors import ParameterError
 from ..core.parameters import COORDINATOR, budget_from_parameters, game_from_parameters
 from ..core.referee import TrialReferee
-from ..core.results import TrialsCsvWriter, write_summary
+from ..core.results import PLAY_SUMMARY_JSON, TrialsCsvWriter, write_json, write_summary
 from ..lockstep.checks import protocol_parameters_json
 from ..lockstep.coordinator import CoordinatorProtocol, Finish, Halt, StartTrial
-from ..messages import decode_policy, decode_report, decode_world_heartbeat, encode_trial_start
+from ..messages import (decode_policy, decode_report, decode_trial_outcome, decode_world_heartbeat,
+                        encode_trial_start)
 from .base import STATUS_PERIOD_S, ProtocolNode
 from .parameters import declare_from_schema
 from .peers import PeerPresence, accept_learner_heartbeat
 from .runtime import run_node
 from .topics import (COORDINATOR_STATUS_TOPIC, GAME_TOPIC, HALT_TOPIC, LATCHED_QOS, LATCHED_SUB_QOS, MONITOR_QOS,
-                     PROTOCOL_QOS, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC, robot_topic)
+                     PROTOCOL_QOS, TRIAL_OUTCOME_TOPIC, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC, robot_topic)
 
 #: How often the coordinator looks for trial 1's moment, a finished halt, the wall time.
 TICK_PERIOD_S = 0.1
@@ -54,7 +58,8 @@ class CoordinatorNode(ProtocolNode):
         # trials.csv is streamed (a long run's memory stays flat); opened last, below.
         self.trials_csv: TrialsCsvWriter | None = None
         referee = TrialReferee(self.game, values["algorithm"], budget_from_parameters(values),
-                               record_sink=self.write_trial_record)
+                               record_sink=self.write_trial_record,
+                               verification_trials=values["verification_trials"])
         self.protocol = CoordinatorProtocol(self.game, referee, values, self.drops, self.log)
         n = self.game.num_robots
         self.flags = [False] * n
@@ -74,10 +79,11 @@ class CoordinatorNode(ProtocolNode):
                          for j in range(n)]
         self.world = PeerPresence(self, Int64MultiArray, WORLD_HEARTBEAT_TOPIC, self.on_world_heartbeat,
                                   self.on_presence)
+        self.create_subscription(Float64MultiArray, TRIAL_OUTCOME_TOPIC, self.on_trial_outcome, PROTOCOL_QOS)
         self.game_pub.publish(String(data=protocol_parameters_json(values)))
         self.create_timer(TICK_PERIOD_S, self.on_timer)
         self.create_timer(STATUS_PERIOD_S, self.publish_coordinator_status)
-        if self.output_dir:
+        if self.output_dir and not self.protocol.play_mode:
             try:
                 self.trials_csv = TrialsCsvWriter(self.output_dir)
             except OSError as exc:
@@ -101,9 +107,15 @@ class CoordinatorNode(ProtocolNode):
         """Publish the protocol's commands; write the results when the run is over."""
         for output in outputs or ():
             if isinstance(output, StartTrial):
-                self.trial_start_pub.publish(encode_trial_start(self.game, output.trial, output.start_state))
+                self.trial_start_pub.publish(encode_trial_start(self.game, output.trial, output.start_state,
+                                                                output.kind))
             elif isinstance(output, Halt):
                 self.halt_pub.publish(String(data=output.reason))
+            elif isinstance(output, Finish) and output.play is not None:
+                if self.output_dir:
+                    write_json(self.output_dir, PLAY_SUMMARY_JSON, output.play)
+                self.get_logger().info("play summary " + json.dumps(output.play))
+                self.done = True
             elif isinstance(output, Finish):
                 if self.trials_csv is not None:
                     self.trials_csv.commit()
@@ -148,6 +160,11 @@ class CoordinatorNode(ProtocolNode):
         decoded = self.decoded(decode_policy, self.game, msg)
         if decoded is not None:
             self.carry_out(self.protocol.on_policy(robot, *decoded, time.monotonic()))
+
+    def on_trial_outcome(self, msg: Float64MultiArray) -> None:
+        outcome = self.decoded(decode_trial_outcome, msg)
+        if outcome is not None:
+            self.carry_out(self.protocol.on_trial_outcome(outcome, time.monotonic()))
 
     def on_timer(self) -> None:
         can_command = self.trial_start_pub.get_subscription_count() > 0

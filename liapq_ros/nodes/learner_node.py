@@ -8,7 +8,10 @@ at the end of a trial, with its report on ``/robot_<j>/trial_report``), publishe
 "start state solved" flag (latched), its progress, its heartbeat, and its greedy policy at
 evaluation checkpoints and at halt. With ``output_dir`` set it saves its tables there every
 ``checkpoint_interval`` trials, at halt and on SIGINT/SIGTERM (atomically); with
-``resume`` it starts from that file. What it accepts and answers is
+``resume`` it starts from that file. When learning is over and the coordinator deploys
+the team (the first ``PLAY`` trial) it saves its tables and publishes its final policy
+first. In ``mode: play`` it loads ``robot_<j>_tables.npz`` from ``tables_dir`` (or
+``output_dir``) and only plays. What it accepts and answers is
 :class:`liapq_ros.lockstep.LearnerProtocol` (docs/reliability.md); this node carries the
 messages and keeps the tables.
 """
@@ -30,7 +33,7 @@ from ..core.parameters import (LEARNER, game_from_parameters, game_signature, le
                                robot_index_of)
 from ..core.protocol import ActionReply
 from ..core.results import learner_table_path
-from ..core.tables import remove_stale_temporaries, restore_learner, save_learner
+from ..core.tables import load_learner, remove_stale_temporaries, restore_learner, save_learner
 from ..lockstep.learner import Answer, LearnerProtocol
 from ..messages import (LearnerHeartbeat, decode_step, decode_trial_start, encode_action, encode_learner_heartbeat,
                         encode_policy, encode_report)
@@ -56,12 +59,17 @@ class LearnerNode(ProtocolNode):
         robot = robot_index_of(values, self.get_namespace())
         check_namespace(values["robot_index"], self.get_namespace())
         self.game = game_from_parameters(values)
-        learner = make_learner(self.game, learner_config_from_parameters(values, robot))
-        self.protocol = LearnerProtocol(self.game, learner, values, self.instance, self.started_ns,
-                                        self.started_at, self.drops, self.log)
-        self.robot, self.learner = robot, learner
+        self.play_mode = values["mode"] == "play"
         output_dir = values["output_dir"]
-        self.checkpoint_path = learner_table_path(output_dir, robot) if output_dir else None
+        if self.play_mode:
+            learner = self.load_tables(robot)
+            self.checkpoint_path = None          # a deployed team changes no file
+        else:
+            learner = make_learner(self.game, learner_config_from_parameters(values, robot))
+            self.checkpoint_path = learner_table_path(output_dir, robot) if output_dir else None
+        self.protocol = LearnerProtocol(self.game, learner, values, self.instance, self.started_ns,
+                                        self.started_at, self.drops, self.log, self.on_learning_over)
+        self.robot, self.learner = robot, learner
         self.checkpoints = 0
         self.resumed_from: dict | None = None
         self.solved_flag: bool | None = None
@@ -98,6 +106,32 @@ class LearnerNode(ProtocolNode):
         if name == "checkpoint_interval":
             self.protocol.checkpoint_interval = value
             self.get_logger().info(f"checkpoint_interval is now {value}")
+
+    def load_tables(self, robot: int):
+        """Mode play: the learner saved in ``tables_dir`` (else ``output_dir``), or refuse (exit 2)."""
+        directory = self.values["tables_dir"] or self.values["output_dir"]
+        if not directory:
+            raise ParameterError("tables_dir", "mode play needs the trained tables: set tables_dir (or output_dir) "
+                                               "to the directory with robot_<index>_tables.npz")
+        path = learner_table_path(directory, robot)
+        if not Path(path).is_file():
+            raise ParameterError("tables_dir", f"{path} does not exist (mode play loads the tables a training run "
+                                               "saved there)")
+        try:
+            learner = load_learner(self.game, path)
+        except ValueError as exc:
+            raise ParameterError("tables_dir", str(exc)) from None
+        if learner.robot != robot:
+            raise ParameterError("tables_dir", f"{path} holds robot {learner.robot}'s tables, not robot {robot}'s")
+        self.get_logger().info(f"mode play: tables of {learner.stats.trials} trials loaded from {path}")
+        return learner
+
+    def on_learning_over(self, last_trial: int) -> None:
+        """The first deployment episode comes: save the learned tables and publish the final policy."""
+        if not self.play_mode:
+            self.save_tables(final=True)
+        # Tagged with the last trial this learner reported: the one the coordinator halted after.
+        self.policy_pub.publish(encode_policy(last_trial, self.robot, self.learner.policy_table()))
 
     def resume_from_checkpoint(self) -> None:
         """Restore the tables saved in ``output_dir`` (``resume: true``)."""
@@ -149,7 +183,8 @@ class LearnerNode(ProtocolNode):
     def on_trial_start(self, msg: Int64MultiArray) -> None:
         command = self.decoded(decode_trial_start, self.game, msg)
         if command is not None and not self.done:
-            self.send(self.protocol.on_trial_start(*command))
+            trial, start_state, kind = command
+            self.send(self.protocol.on_trial_start(trial, start_state, kind))
 
     def on_step(self, msg: Float64MultiArray) -> None:
         if self.protocol.halted or self.done:
@@ -184,10 +219,10 @@ class LearnerNode(ProtocolNode):
     def on_halt(self, msg: String) -> None:
         if not self.protocol.on_halt(msg.data):
             return
-        self.save_tables()
-        # Tagged with the last trial this learner reported: the one the coordinator halted after.
-        self.policy_pub.publish(encode_policy(self.protocol.last_reported_trial, self.robot,
-                                              self.learner.policy_table()))
+        if not self.protocol.deploying:
+            # No deployment episodes (deployment_episodes 0, or an interrupted run): the tables and
+            # the final policy now; before a deployment they were saved and sent at its start.
+            self.on_learning_over(self.protocol.last_reported_trial)
         self.publish_progress()
         # Stay until the coordinator has the final policy (reliable, acknowledged).
         self.policy_pub.wait_for_all_acked(Duration(seconds=FINAL_POLICY_ACK_S))
@@ -196,15 +231,16 @@ class LearnerNode(ProtocolNode):
     # ----------------------------------------------------------------------------------
     # Checkpoints, monitoring, shutdown
     # ----------------------------------------------------------------------------------
-    def save_tables(self) -> None:
+    def save_tables(self, final: bool = False) -> None:
+        """Checkpoint the tables to ``output_dir`` (``final``: the tables learning ended with)."""
         if self.checkpoint_path is None:
             return
         meta = {"game": game_signature(self.values), "robot": self.robot, "instance": self.instance,
-                "trial": self.protocol.current_trial or 0, "halted": self.protocol.halted}
+                "trial": self.protocol.current_trial or 0, "halted": final or self.protocol.halted}
         save_learner(self.learner, self.checkpoint_path, meta)
         self.protocol.dirty = False
         self.checkpoints += 1
-        if self.protocol.halted:
+        if final:
             self.get_logger().info(f"tables saved to {self.checkpoint_path}")
 
     def publish_heartbeat(self) -> None:
@@ -221,7 +257,7 @@ class LearnerNode(ProtocolNode):
 
     def on_shutdown(self) -> None:
         # SIGINT/SIGTERM (or any other end before the halt): keep what was learned.
-        if not self.protocol.halted and self.protocol.dirty:
+        if not self.protocol.halted and not self.protocol.deploying and self.protocol.dirty:
             self.save_tables()
             if self.checkpoint_path is not None:
                 exit_log(self, f"checkpoint saved to {self.checkpoint_path}")

@@ -4,10 +4,12 @@ The world node: simulates the grid stochastic game in lock step with the learner
     ros2 run liapq_ros world --ros-args --params-file game.yaml
 
 Each ``/world/step`` message carries one whole observation (trial, step, joint state,
-every robot's action and reward, next state, terminal, trial end). What the world
-accepts and when it steps, resends or pauses is :class:`liapq_ros.lockstep.WorldProtocol`;
-this node carries its messages, watches the learners' liveliness and draws RViz markers
-on ``/world/markers``.
+every robot's action and reward, next state, terminal, trial end, the trial's kind); when
+a trial ends, ``/world/trial_outcome`` says how it went. What the world accepts and when it
+steps, resends or pauses is :class:`liapq_ros.lockstep.WorldProtocol`; this node carries
+its messages (at most ``step_rate`` observations a second when it is set, to watch a
+deployed team in RViz), watches the learners' liveliness and draws RViz markers on
+``/world/markers``.
 """
 
 from __future__ import annotations
@@ -23,13 +25,14 @@ from ..core.parameters import WORLD, game_from_parameters
 from ..core.protocol import StepObservation
 from ..lockstep.world import WorldProtocol
 from ..markers import world_markers
-from ..messages import WorldHeartbeat, decode_action, decode_trial_start, encode_step, encode_world_heartbeat
+from ..messages import (WorldHeartbeat, decode_action, decode_trial_start, encode_step, encode_trial_outcome,
+                        encode_world_heartbeat)
 from .base import STATUS_PERIOD_S, ProtocolNode
 from .parameters import declare_from_schema
 from .peers import PeerPresence, accept_learner_heartbeat
 from .runtime import run_node
 from .topics import (GAME_TOPIC, HALT_TOPIC, HEARTBEAT_PERIOD_S, HEARTBEAT_QOS, LATCHED_QOS, LATCHED_SUB_QOS,
-                     MARKERS_TOPIC, MONITOR_QOS, PROTOCOL_QOS, STEP_TOPIC, TRIAL_START_TOPIC,
+                     MARKERS_TOPIC, MONITOR_QOS, PROTOCOL_QOS, STEP_TOPIC, TRIAL_OUTCOME_TOPIC, TRIAL_START_TOPIC,
                      WORLD_HEARTBEAT_TOPIC, WORLD_STATUS_TOPIC, robot_topic)
 
 MARKER_PERIOD_S = 0.2
@@ -47,6 +50,13 @@ class WorldNode(ProtocolNode):
         self.protocol = WorldProtocol(self.game, values, self.drops, self.log)
         n = self.game.num_robots
         self.step_pub = self.create_publisher(Float64MultiArray, STEP_TOPIC, PROTOCOL_QOS)
+        self.outcome_pub = self.create_publisher(Float64MultiArray, TRIAL_OUTCOME_TOPIC, PROTOCOL_QOS)
+        # Pacing: an observation is held until 1 / step_rate s after the previous one went out.
+        self.step_period = 1.0 / values["step_rate"] if values["step_rate"] > 0 else 0.0
+        self.held: StepObservation | None = None
+        self.last_sent = -1e9
+        if self.step_period:
+            self.create_timer(min(self.step_period, TICK_PERIOD_S), self.release_held)
         self.marker_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, LATCHED_QOS)
         self.status_pub = self.create_publisher(DiagnosticStatus, WORLD_STATUS_TOPIC, MONITOR_QOS)
         self.heartbeat_pub = self.create_publisher(Int64MultiArray, WORLD_HEARTBEAT_TOPIC, HEARTBEAT_QOS)
@@ -96,14 +106,31 @@ class WorldNode(ProtocolNode):
     # The lock step
     # ----------------------------------------------------------------------------------
     def publish(self, obs: StepObservation | None) -> None:
-        """Publish the observation the protocol returned, if any."""
-        if obs is not None:
-            self.step_pub.publish(encode_step(self.game, obs))
+        """Publish the observation the protocol returned, if any (held back to keep ``step_rate``)."""
+        if obs is None:
+            return
+        if self.step_period and time.monotonic() - self.last_sent < self.step_period:
+            self.held = obs
+            return
+        self.send_observation(obs)
+
+    def release_held(self) -> None:
+        if self.held is not None and time.monotonic() - self.last_sent >= self.step_period:
+            obs, self.held = self.held, None
+            self.send_observation(obs)
+
+    def send_observation(self, obs: StepObservation) -> None:
+        self.last_sent = time.monotonic()
+        self.step_pub.publish(encode_step(self.game, obs))
+        outcome = self.protocol.simulation.outcome
+        if obs.trial_end and outcome is not None and outcome.trial == obs.trial:
+            self.outcome_pub.publish(encode_trial_outcome(outcome))
 
     def on_trial_start(self, msg: Int64MultiArray) -> None:
         command = self.decoded(decode_trial_start, self.game, msg)
         if command is not None:
-            self.publish(self.protocol.on_trial_start(*command, self.ready(), time.monotonic()))
+            trial, start_state, kind = command
+            self.publish(self.protocol.on_trial_start(trial, start_state, self.ready(), time.monotonic(), kind))
 
     def on_action(self, robot: int, msg: Int64MultiArray) -> None:
         reply = self.decoded(decode_action, self.game, msg)
