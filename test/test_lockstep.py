@@ -412,7 +412,7 @@ def test_learning_over_the_team_is_deployed_then_the_halt_counts_the_episodes():
     deployment = finish.summary.deployment
     assert (deployment["episodes"], deployment["successes"], deployment["mean_steps"]) == (2, 1, 5.0)
     assert deployment["collisions_per_episode"] == 1.0 and finish.summary.halt_reason == "max_trials"
-XX
+    assert finish.summary.wall_s == pytest.approx(0.8)    # the learning's: trial 1 from 0.2 to its end at 1.0
 
 
 def test_in_mode_play_every_trial_is_an_episode_and_the_result_is_a_play_summary():
