@@ -87,6 +87,7 @@ class _Recorder:
         self.node = self.observer.node
         self.messages: dict[str, list] = {}
         topics = [("/world/step", Float64MultiArray, PROTOCOL_QOS), ("/world/markers", MarkerArray, LATCHED_SUB_QOS),
+                  ("/world/trial_outcome", Float64MultiArray, PROTOCOL_QOS),
                   ("/world/status", DiagnosticStatus, MONITOR_QOS),
                   ("/coordinator/trial_start", Int64MultiArray, LATCHED_SUB_QOS),
                   ("/coordinator/halt", String, LATCHED_SUB_QOS),
@@ -132,13 +133,16 @@ def test_every_topic_carries_its_documented_messages(tmp_path, graph_env, liapq)
     summary = read_summary(tmp_path)
     steps = m["/world/step"]
     assert steps, "no /world/step message recorded"
-    # /world/step: trial, step, state_xy[4], actions[2], rewards[2], next_state_xy[4], terminal, trial_end
-    assert all(len(s.data) == 16 for s in steps)
+    # /world/step: trial, step, state_xy[4], actions[2], rewards[2], next_state_xy[4], terminal, trial_end, kind
+    assert all(len(s.data) == 17 and s.data[16] in (0.0, 1.0, 2.0, 3.0) for s in steps)
     assert steps[0].layout.dim[0].label.startswith("trial,step,state_xy[4],actions[2],rewards[2]")
     by_trial: dict[int, list] = {}
     for s in steps:
         by_trial.setdefault(int(s.data[0]), []).append(list(s.data))
-    assert max(by_trial) <= summary["trials"]
+    learning = [trial for trial, rows in by_trial.items() if rows[0][16] == 0.0]
+    played = [trial for trial, rows in by_trial.items() if rows[0][16] == 2.0]
+    assert max(learning) <= summary["trials"] < min(played)           # the team is deployed after learning
+    assert max(by_trial) <= summary["trials"] + summary["deployment"]["episodes"]
     # A monitoring subscriber is not part of the lock step: under heavy load it can miss
     # messages of this fast topic (the world keeps the last 1000). Every check below holds
     # on what it did receive.
@@ -157,7 +161,7 @@ def test_every_topic_carries_its_documented_messages(tmp_path, graph_env, liapq)
             if cur[1] == prev[1] + 1:
                 assert cur[2:6] == prev[10:14]           # lock step: state = previous next_state
         for row in unique:
-            if row[6] >= 0:
+            if row[6] >= 0 and row[16] == 0.0:       # a learning trial's transition
                 transitions += 1
                 assert set(row[8:10]) <= {-0.04, -0.3}   # step or collision reward
         assert sum(r[15] for r in unique) <= 1.0         # at most one observation ends the trial
@@ -168,7 +172,7 @@ def test_every_topic_carries_its_documented_messages(tmp_path, graph_env, liapq)
         assert actions and all(len(a.data) == 5 and a.data[2] == j and 0 <= a.data[3] < 4 for a in actions)
         reports = [r for r in m[f"/robot_{j}/trial_report"] if r.data[0] > 0]
         seen = sorted({r.data[0] for r in reports})
-        assert seen and seen[-1] <= summary["trials"]    # a monitor may join late and lag
+        assert seen and seen[-1] <= summary["trials"] + summary["deployment"]["episodes"]   # a monitor may lag
         assert all(len(r.data) == 10 and r.data[1] == j for r in reports)
         assert reports[-1].data[4] == 1                  # start_state_solved at the halt
         assert m[f"/robot_{j}/start_state_solved"][-1].data is True
@@ -179,7 +183,16 @@ def test_every_topic_carries_its_documented_messages(tmp_path, graph_env, liapq)
         assert policy[1] == j and len(policy) % 2 == 0
     assert m["/coordinator/halt"][-1].data == "all_start_states_solved"
     starts = m["/coordinator/trial_start"]
-    assert all(s.data[0] >= 1 and len(s.data) == 6 for s in starts)
+    # trial, start_state, start_state_xy[4], kind; the last ones deploy the team (kind 2, PLAY)
+    assert all(s.data[0] >= 1 and len(s.data) == 7 and s.data[6] in (0, 1, 2, 3) for s in starts)
+    assert starts[-1].data[6] == 2 and list(starts[-1].data[2:6]) == [0, 0, 2, 0]     # from s0 of TINY_GAME
+    # /world/trial_outcome: trial, kind, steps, reached_terminal, collisions, discounted_return
+    outcomes = {int(o.data[0]): list(o.data) for o in m["/world/trial_outcome"] if o.data[1] == 2.0}
+    deployment = summary["deployment"]
+    assert len(outcomes) <= deployment["episodes"] and outcomes     # a monitor may join late
+    assert all(len(o) == 6 and o[2] >= 0 and o[3] in (0.0, 1.0) and o[5] <= 0.0 for o in outcomes.values())
+    if len(outcomes) == deployment["episodes"]:
+        assert sum(o[3] for o in outcomes.values()) == deployment["successes"]
     markers = m["/world/markers"]
     assert markers, "no markers"
     namespaces = {mk.ns for mk in markers[-1].markers}
