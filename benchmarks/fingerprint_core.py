@@ -69,7 +69,7 @@ QUICK_TRIALS = {"paper_apq": 50}
 #: The paper's rule: Definition 1 alone, the halt at Definition 3.
 PAPER_RULE = {"labeling": "paper", "verification_trials": 0}
 #: The default rule (core/learner.py, core/referee.py).
-DEFAULT_RULE = {"labeling": "bellman", "verification_trials": 50}
+DEFAULT_RULE = {"labeling": "bellman", "verification_trials": 200}
 
 
 def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int, dict]]:

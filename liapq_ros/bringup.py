@@ -105,6 +105,32 @@ def graph_commands(files: list[str], num_robots: int) -> list[tuple[str, list[st
     return commands
 
 
+def check_play_tables(scenario, out: str | None) -> None:
+    """Mode play: every robot's tables must be there and fit the game (ParameterError, nothing started)."""
+    from .core.errors import ParameterError
+    from .core.results import learner_table_path
+    from .core.tables import load_learner
+
+    modes = {values["mode"] for values in (scenario.coordinator, *scenario.learners)}
+    if len(modes) > 1:
+        raise ParameterError("mode", f"the coordinator and every learner must run the same mode, got {sorted(modes)}")
+    if modes != {"play"}:
+        return
+    for robot, values in enumerate(scenario.learners):
+        directory = values["tables_dir"] or out
+        if not directory:
+            raise ParameterError("tables_dir", "mode play needs the trained tables: --set tables_dir=DIR (or --out "
+                                               "DIR) with robot_<index>_tables.npz")
+        path = learner_table_path(directory, robot)
+        if not path.is_file():
+            raise ParameterError("tables_dir", f"{path} does not exist (mode play loads the tables a training run "
+                                               "saved there)")
+        try:
+            load_learner(scenario.run.game, path)
+        except ValueError as exc:
+            raise ParameterError("tables_dir", str(exc)) from None
+
+
 def write_team_picture(scenario, tables_dir, output_dir, summary: dict, play: bool) -> None:
     """Draw ``team.png`` in ``output_dir`` from the tables the run used or learned (if all are there)."""
     from .console import team_picture_title, write_team_picture as draw  # noqa: PLC0415
@@ -126,6 +152,7 @@ def launch_graph(args) -> int:
     overrides = parameter_overrides(args)
     files = [str(Path(f).resolve()) for f in args.params_file] or [str(p) for p in default_parameter_files()]
     scenario = scenario_from_files(files, overrides)   # ParameterError -> exit 2, nothing started
+    check_play_tables(scenario, args.out)
     if args.out:
         from .core.results import check_out_option
 

@@ -328,7 +328,7 @@ def test_the_default_rule_leaves_a_pocket_team_that_gets_through(seed):
     result = pocket_run(seed, deployment_episodes=100).run()
     summary = result.summary
     assert summary.halted and summary.halt_reason == HALT_SOLVED
-    assert summary.verification_trials >= 50
+    assert summary.verification_trials >= 200
     assert summary.v_star_start - summary.v_pi_start <= 0.1
     assert summary.reach_probability_pi >= 0.99
     assert summary.deployment["success_rate"] >= 0.99
@@ -357,7 +357,7 @@ def test_a_table_file_keeps_the_model_and_the_labels_and_knows_its_game(tmp_path
 
 def test_a_run_config_knows_the_stopping_rule_defaults():
     config = RunConfig(door_game(), tuple(LearnerConfig(j) for j in range(2)))
-    assert config.verification_trials == 50 and config.deployment_episodes == 200
+    assert config.verification_trials == 200 and config.deployment_episodes == 200
     assert LearnerConfig(0).labeling == "bellman"
     assert math.isclose(door_game().discount, 0.9)
 
@@ -384,7 +384,7 @@ def test_train_then_play_and_trace_a_pocket_team(tmp_path, capsys):
     status, out, _ = run_main(capsys, ["train", "--params-file", POCKET, "--out", str(out_dir), "--json"])
     assert status == 0
     summary = json.loads(out)
-    assert summary["deployment"]["episodes"] == 200 and summary["verification_trials"] >= 50
+    assert summary["deployment"]["episodes"] == 200 and summary["verification_trials"] >= 200
     assert (out_dir / "team.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     status, out, _ = run_main(capsys, ["play", "--params-file", POCKET, "--tables", str(out_dir), "--json"])
     assert status == 0

@@ -20,7 +20,9 @@ from liapq_ros.core.parameters import parse_set_option
 from liapq_ros.core.scenario import scenario_from_files
 
 SUMMARY_KEYS = {"algorithm", "seed", "halted", "trials", "iterations", "v_star_start", "v_pi_start",
-                "expected_steps_star", "expected_steps_pi", "final_policies_missing", "wall_s"}
+                "expected_steps_star", "expected_steps_pi", "final_policies_missing", "wall_s",
+                "reach_probability_pi", "verification_required", "verification_trials", "verification_failures",
+                "verification_steps", "deployment"}
 
 
 pytestmark = pytest.mark.ros

@@ -97,7 +97,7 @@ def learner_view(learner, state: int) -> dict:
             "new_successor_probability": ([1.0] * len(ACTION_NAMES) if record is None
                                           else record.new_successor_probability.tolist()),
             "upper": upper.tolist(), "lower": lower.tolist(),
-            "bound_test": bool(summary.converged),
+            "labeling": learner.config.labeling, "bound_test": bool(summary.converged),
             "bellman_error": float(learner.bellman_error(state)),
             "bellman_tolerance": float(learner.bellman_tolerance),
             "converged": bool(learner.converged(state)),
@@ -132,8 +132,9 @@ def format_view(view: dict) -> str:
     if "upper" in view:
         lines.append("    Pr(Z): " + _vector(view["new_successor_probability"]))
         lines.append("    upper: " + _vector(view["upper"]) + "   lower: " + _vector(view["lower"]))
+        rule = "" if view["labeling"] == "bellman" else ", which the paper's rule does not test"
         lines.append(f"    bound test (Definition 1 i) {'passes' if view['bound_test'] else 'fails'}; Bellman error "
-                     f"{view['bellman_error']:.4f} (tolerance {view['bellman_tolerance']:.4f}); converged "
+                     f"{view['bellman_error']:.4f} (tolerance {view['bellman_tolerance']:.4f}{rule}); converged "
                      f"{view['converged']}")
         successors = "; ".join(" ".join(f"({x},{y})" for x, y in cells) for cells in view["tr_successors"])
         lines.append(f"    Tr-successors of the greedy action: {successors or 'none'}")

@@ -343,7 +343,7 @@ class AdaptivePlayQLearner:
             if not observation.terminal:
                 for transition in self._verification_transitions:
                     self.observe(*transition, record_history=not deployed)
-                self.forget_labels_of(stats.trial_states)
+                self.verification_failed(stats.trial_states)
             self._verification_transitions = []
             return self.report_trial(observation.trial)
         state = observation.next_state
@@ -393,9 +393,8 @@ class AdaptivePlayQLearner:
         """Draw the deployed robot's randomness from stream ``[seed, 4, j]`` from now on."""
         self.rng = np.random.default_rng([seed, 4, self.robot])
 
-    def forget_labels_of(self, states) -> int:
-        """Drop the solved labels of ``states`` (unlabeled learners have none)."""
-        return 0
+    def verification_failed(self, states) -> None:
+        """A verification trial through ``states`` failed (after it was learned from): LIAPQ's hook."""
 
     def end_trial(self, trial: int) -> TrialReport:
         """End of a learning trial; LIAPQ adds the labeling (CheckSolved) first."""
@@ -687,6 +686,26 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         self.invalidate_reachable()
         return dropped
 
+    def verification_failed(self, states) -> None:
+        """
+        Drop the labels of the states a failed verification trial visited; re-solve their values.
+
+        With ``labeling = bellman`` the values of those states are backed up on the
+        learner's empirical model until their Bellman error is below
+        :data:`RESOLVE_TOLERANCE` (at most :data:`RESOLVE_SWEEPS` sweeps), the other states'
+        values held: a loop the team was caught in (two robots waiting for each other) gets
+        the value of looping, not the one its slowly averaged Q-values still remember.
+        """
+        self.forget_labels_of(states)
+        if not self.bellman_labeling:
+            return
+        visited = [s for s in dict.fromkeys(states) if s in self.records]
+        for _ in range(RESOLVE_SWEEPS):
+            for state in visited:
+                self.backup(state)
+            if max((self.bellman_error(state) for state in visited), default=0.0) < RESOLVE_TOLERANCE:
+                break
+
     def forget_labels_of(self, states) -> int:
         """Drop the solved labels of ``states`` (a failed verification trial visited them)."""
         dropped = [s for s in set(states) if s in self.solved]
@@ -897,6 +916,11 @@ class ReachableStates:
                 if t not in reached:
                     stack.append(t)
 
+
+#: After a failed verification trial, its states are backed up until their Bellman error is
+#: below this, in at most this many sweeps (``LabeledAdaptivePlayQLearner.verification_failed``).
+RESOLVE_TOLERANCE = 1e-9
+RESOLVE_SWEEPS = 500
 
 #: Pr_j(Z | s, a_j) of a state without a record: every successor is still new.
 _ALL_NEW = [1.0] * NUM_ACTIONS

@@ -176,7 +176,7 @@ SCHEMA: tuple[ParameterSpec, ...] = (
                   (COORDINATOR,), 0.0, 1e9),
     ParameterSpec("evaluation_interval", "int", 0, "Evaluate V^pi(s0) every this many trials (0: at halt only); "
                   "the learners publish their greedy policy then", (COORDINATOR,), 0, 2**62),
-    ParameterSpec("verification_trials", "int", 50, "Halt only after this many verification trials in a row "
+    ParameterSpec("verification_trials", "int", 200, "Halt only after this many verification trials in a row "
                   "(the learned team from s0, as deployed and as frozen, in turn) reached the goals; 0: the "
                   "paper's halt at Definition 3", (COORDINATOR,), 0, 1_000_000),
     ParameterSpec("deployment_episodes", "int", 200, "Episodes of the deployed team from s0: after training "

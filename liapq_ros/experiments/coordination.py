@@ -22,7 +22,7 @@ from ..core.game import GridGame
 
 CONFIG_SCENARIOS = ("corridor", "door", "pocket", "door_three_robots")
 #: LIAPQ's stopping rules: the default (Bellman-error labeling, verification trials) and the paper's.
-RULES = {"default": {"labeling": "bellman", "verification_trials": 50},
+RULES = {"default": {"labeling": "bellman", "verification_trials": 200},
          "paper": {"labeling": "paper", "verification_trials": 0}}
 
 

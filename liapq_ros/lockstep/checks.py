@@ -92,8 +92,8 @@ def is_possible_outcome(game: GridGame, state: int, actions: Sequence[int], next
 
 def protocol_parameters_json(values: Mapping[str, Any]) -> str:
     """Return what the coordinator publishes on ``/coordinator/game_parameters``."""
-    return json.dumps(dict(game_signature(values), evaluation_interval=values["evaluation_interval"]),
-                      sort_keys=True)
+    return json.dumps(dict(game_signature(values), evaluation_interval=values["evaluation_interval"],
+                           mode=values["mode"]), sort_keys=True)
 
 
 def compare_game_parameters(mine: Mapping[str, Any], theirs_json: str, me: str, them: str) -> dict[str, Any]:

@@ -127,6 +127,10 @@ class LearnerProtocol:
             raise
         if self.game_checked:
             return
+        mode = self.values.get("mode", "train")
+        if theirs.get("mode", "train") != mode:
+            raise ParameterError("mode", f"/robot_{self.robot}/learner has {mode!r} but /coordinator has "
+                                         f"{theirs.get('mode', 'train')!r}; every node must run the same mode")
         interval = theirs.get("evaluation_interval", 0)
         if not isinstance(interval, int) or isinstance(interval, bool) or interval < 0:
             self.drops.drop_malformed("evaluation_interval")
