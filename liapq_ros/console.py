@@ -65,7 +65,8 @@ def team_picture_title(d: dict, play: bool) -> str:
     """Return the title of ``team.png`` from a summary (or, ``play``, a deployment's result)."""
     if play:
         return f"deployed: success {d['success_rate']:.3f} over {d['episodes']} episodes"
-    text = f"{d['algorithm']} seed {d['seed']}: V^pi(s0) {d['v_pi_start']:.4f}, P(reach) {d['reach_probability_pi']:.3f}"
+    text = (f"{d['algorithm']} seed {d['seed']}: V^pi(s0) {d['v_pi_start']:.4f}, "
+            f"P(reach) {d['reach_probability_pi']:.3f}")
     if d.get("deployment"):
         text += f", deployed success {d['deployment']['success_rate']:.3f}"
     return text

@@ -110,7 +110,7 @@ def test_train_json_and_output_files(tmp_path, capsys):
     assert summary["iterations"] > 0
     assert summary["v_pi_start"] <= summary["v_star_start"] + 1e-12
     assert sorted(p.name for p in out_dir.iterdir()) == [
-        "robot_0_tables.npz", "robot_1_tables.npz", "summary.json", "trials.csv"]
+        "robot_0_tables.npz", "robot_1_tables.npz", "summary.json", "team.png", "trials.csv"]
     saved = json.loads((out_dir / "summary.json").read_text())
     assert {k: v for k, v in saved.items() if k != "wall_s"} == {k: v for k, v in summary.items() if k != "wall_s"}
     with open(out_dir / "trials.csv", newline="") as handle:

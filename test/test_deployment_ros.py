@@ -27,7 +27,7 @@ def in_process(capsys, argv) -> dict:
 
 @pytest.fixture
 def trained(tmp_path, capsys):
-    """The pocket team, trained in-process (tables in ``tmp_path / 'trained'``)."""
+    """Return the directory of the pocket team's tables, trained in-process."""
     out = tmp_path / "trained"
     in_process(capsys, ["train", "--params-file", POCKET, "--set", "deployment_episodes=0", "--out", str(out),
                         "--json"])

@@ -79,7 +79,7 @@ class Graph:
                 self.summary = output.summary
 
     def final_policy(self, j: int, trial: int) -> None:
-        """What a learner node does when learning is over: publish its final policy."""
+        """Publish learner j's final policy, as a learner node does when learning is over."""
         self.queue.append(("policy", j, trial, self.learners[j].learner.policy_table()))
 
     def learner_answer(self, j: int, answer) -> None:
@@ -445,8 +445,6 @@ def test_a_learner_takes_a_trial_only_of_the_commanded_kind():
 
 
 def test_the_first_deployment_episode_ends_learning_once():
-    from dataclasses import replace
-
     from liapq_ros.core.protocol import TrialKind
 
     calls = []

@@ -83,7 +83,8 @@ def test_train_results_honour_the_umask(tmp_path, capsys, mask, expected):
         status, _, err = run_cli(capsys, ["train", "--max-trials", "3", "--out", str(out)])
     assert status == 0, err
     files = sorted(out.iterdir())
-    assert [p.name for p in files] == ["robot_0_tables.npz", "robot_1_tables.npz", "summary.json", "trials.csv"]
+    assert [p.name for p in files] == ["robot_0_tables.npz", "robot_1_tables.npz", "summary.json", "team.png",
+                                       "trials.csv"]
     assert {p.name: oct(mode(p)) for p in files} == {p.name: oct(expected) for p in files}
 
 

@@ -399,4 +399,3 @@ class CoordinatorProtocol:
             summary.deployment = deployment.to_json_dict()
         self.referee.flush_records()
         return [Finish(summary)]
-

@@ -127,7 +127,7 @@ class LearnerNode(ProtocolNode):
         return learner
 
     def on_learning_over(self, last_trial: int) -> None:
-        """The first deployment episode comes: save the learned tables and publish the final policy."""
+        """Save the learned tables and publish the final policy: the first deployment episode comes."""
         if not self.play_mode:
             self.save_tables(final=True)
         # Tagged with the last trial this learner reported: the one the coordinator halted after.
