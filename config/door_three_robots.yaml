@@ -1,28 +1,29 @@
 # Coordination: three robots cross through one door, two one way and one the other.
 #
-# 5 x 5 grid, the door of door.yaml at (2, 2). Robots 0 and 1 go up through it and cross
-# each other's path; robot 2 starts right above the door and must come down through it.
+# 3 x 5 grid, a wall across the middle row with the door at (1, 2). Robots 0 and 1 go up
+# through it and cross each other's path on both sides; robot 2 starts above the door and
+# must come down through it while they go up.
 #
 #   map (y up; # wall, 0/1/2 starts, a/b/c the goals of robots 0/1/2):
-#     b.2.a
-#     .....
-#     ##.##
-#     .....
-#     0.c.1
+#     b2a
+#     ...
+#     #.#
+#     ...
+#     0c1
 #
-# Team optimum (liapq optimum --params-file config/door_three_robots.yaml): V*(s0) = -0.29858,
-# 12.204 expected joint steps (gamma = 0.9, p = 0.9).
+# Team optimum (liapq optimum --params-file config/door_three_robots.yaml): V*(s0) = -0.28675,
+# 11.151 expected joint steps (gamma = 0.9, p = 0.9).
 #
 #   liapq train --params-file config/door_three_robots.yaml --out /tmp/door_three_robots
 #   liapq play --params-file config/door_three_robots.yaml --tables /tmp/door_three_robots
 #   liapq launch --params-file config/door_three_robots.yaml
 /**:
   ros__parameters:
-    width: 5
+    width: 3
     height: 5
-    obstacles: [0, 2, 1, 2, 3, 2, 4, 2]
-    starts: [0, 0, 4, 0, 2, 4]
-    goals: [4, 4, 0, 4, 2, 0]
+    obstacles: [0, 2, 2, 2]
+    starts: [0, 0, 2, 0, 1, 4]
+    goals: [2, 4, 0, 4, 1, 0]
     success_probability: 0.9
     step_reward: -0.04
     collision_reward: -0.3

@@ -140,7 +140,7 @@ def test_sharing_a_domain_is_asked_for_and_said(tmp_path, how):
     require_rclpy()
     env = ros_env()                                     # this test run's own domain
     domain = env["ROS_DOMAIN_ID"]
-    args = ["launch", "--out", str(tmp_path), *set_args([*TINY_GAME, "max_trials=5"])]
+    args = ["launch", "--out", str(tmp_path), *set_args([*TINY_GAME, "max_trials=5", "deployment_episodes=10"])]
     if how == "option":
         env.pop("ROS_DOMAIN_ID")
         args += ["--domain-id", domain]

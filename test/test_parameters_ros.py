@@ -73,7 +73,7 @@ def _other_value(spec):
 
 
 def test_every_parameter_dumps_and_a_set_is_refused_or_takes_effect(isolated, make_graph, make_monitor, probe):
-    graph = make_graph([*TINY_GAME, "algorithm=iapq", "checkpoint_interval=0"], env=isolated)
+    graph = make_graph([*TINY_GAME, "algorithm=iapq", "checkpoint_interval=0", "deployment_episodes=10"], env=isolated)
     monitor = make_monitor()
     time.sleep(1.0)
     graph.start_all()

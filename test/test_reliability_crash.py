@@ -132,7 +132,8 @@ def test_no_halt_is_declared_while_a_learner_is_missing(tmp_path, isolated, make
     # The budget (counted from trial 1) must outlast the moment the test sees trial 20 and
     # kills the learner, also when the 1 Hz status reaches the test late: 6 s leaves room.
     budget_s = 6.0
-    graph = make_graph([*TINY_GAME, "algorithm=iapq", f"max_wall_time={budget_s}", "resume=true"], env=isolated)
+    graph = make_graph([*TINY_GAME, "algorithm=iapq", f"max_wall_time={budget_s}", "resume=true",
+                        "deployment_episodes=10"], env=isolated)
     monitor = make_monitor()
     try:
         time.sleep(1.0)

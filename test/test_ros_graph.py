@@ -205,7 +205,7 @@ def test_a_robot_parameter_file_changes_that_robot_only(tmp_path, liapq):
     robot_1 = tmp_path / "robot_1_explores.yaml"
     robot_1.write_text("/robot_1/learner:\n  ros__parameters:\n    robot_index: 1\n    exploration: 0.6\n")
     files = [CONFIG / "default_game.yaml", CONFIG / "robot_0.yaml", robot_1, CONFIG / "coordinator.yaml"]
-    extra = ["max_trials=40", "algorithm=iapq"]
+    extra = ["max_trials=40", "algorithm=iapq", "deployment_episodes=10"]
     ros_out = tmp_path / "ros"
     result = liapq("launch", "--json", "--out", str(ros_out), *file_args(files), *set_args(extra), timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]

@@ -25,5 +25,7 @@ def test_three_robots_halt_with_liapq_launch_as_with_train(tmp_path):
     assert (ros["trials"], ros["iterations"]) == (local["trials"], local["iterations"])
     assert read_trials_csv(ros_out / "trials.csv") == read_trials_csv(local_out / "trials.csv")
     assert sorted(p.name for p in ros_out.iterdir()) == ["robot_0_tables.npz", "robot_1_tables.npz",
-                                                         "robot_2_tables.npz", "summary.json", "trials.csv"]
+                                                         "robot_2_tables.npz", "summary.json", "team.png",
+                                                         "trials.csv"]
+    assert ros["deployment"] == local["deployment"] and ros["verification_trials"] == local["verification_trials"]
     print(f"three robots: {ros['trials']} trials, {ros['iterations']} iterations, wall {ros['wall_s']:.1f} s over ROS")

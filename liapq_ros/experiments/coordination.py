@@ -19,11 +19,32 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..core.game import GridGame
+from .runs import RunSpec
 
 CONFIG_SCENARIOS = ("corridor", "door", "pocket", "door_three_robots")
 #: LIAPQ's stopping rules: the default (Bellman-error labeling, verification trials) and the paper's.
 RULES = {"default": {"labeling": "bellman", "verification_trials": 200},
          "paper": {"labeling": "paper", "verification_trials": 0}}
+
+
+#: What each part of the default rule buys (run on these scenarios at eps = 0.1): the
+#: Bellman-error labeling alone, and the verification trials with the paper's labeling.
+ABLATIONS = {name: {"liapq-eps0.1-bellman-only": {"labeling": "bellman", "verification_trials": 0},
+                    "liapq-eps0.1-verification-only": {"labeling": "paper", "verification_trials": 200}}
+             for name in ("corridor", "door")}
+
+
+def rule_name(rule: str) -> str:
+    """Return the setting suffix of a stopping rule ('' for the default, '-paper')."""
+    return "" if rule == "default" else f"-{rule}"
+
+
+def coordination_spec(group: str, setting: str, algorithm: str, game: GridGame, **kwargs) -> RunSpec:
+    """Return the run of ``algorithm`` on ``game`` (seed 0: give it one with ``with_seed``)."""
+    return RunSpec(key="", group=group, setting=setting, algorithm=algorithm, seed=0, width=game.width,
+                   height=game.height, starts=game.starts, goals=game.goals, obstacles=tuple(sorted(game.obstacles)),
+                   success_probability=game.success_probability, step_reward=game.step_reward,
+                   collision_reward=game.collision_reward, discount=game.discount, **kwargs)
 
 
 def config_directory() -> Path:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from .coordination import (ABLATIONS, CONFIG_SCENARIOS, RULES, config_game, coordination_spec, rule_name,
+                           variant_games)
 from .runs import RunSpec, with_seed
 
 P_FIGURE = {"2": 0.99, "3": 0.8}
@@ -51,6 +53,15 @@ class Plan:
     scale_max_iterations_3: int = 0   # the iteration cap of the three-robot scale runs
     sweep_liapq_max_iterations: int = 0
     scale_seeds_large: tuple[int, ...] = ()   # seeds of the scale cases above 8 x 8 or with 3 robots
+    deployment_episodes: int = 200    # deployment episodes after every run (SPEC section 6)
+    coordination_scenarios: tuple[str, ...] = ()      # config/<name>.yaml games of the coordination study
+    coordination_seeds: tuple[int, ...] = ()
+    coordination_seeds_large: tuple[int, ...] = ()    # seeds of the three-robot scenario
+    coordination_iapq_trials: int = 30_000
+    coordination_max_trials: int = 1_000_000          # LIAPQ's safety caps
+    coordination_max_iterations: int = 3_000_000
+    coordination_variants: tuple[str, ...] = ()       # names of experiments.coordination.variant_games()
+    paper_rule_seeds: tuple[int, ...] = ()            # the figures' LIAPQ runs again, with the paper's rule
     width: int = 8                    # the figures' scenario (quick: a 4 x 4 version)
     height: int = 8
     starts: tuple[tuple[int, int], ...] = ((0, 0), (7, 0))
@@ -77,7 +88,11 @@ def make_plan(quick: bool, figure: str, seeds: int) -> Plan:
             sweep_liapq_max_trials=30_000, sweep_epsilons_p08=(0.1,),
             scale_cases=((4, 4, 2), (5, 5, 2), (4, 4, 3)), scale_seeds=(1,), scale_max_trials=30_000,
             scale_max_iterations=40_000, scale_max_iterations_3=8_000, scale_max_wall_time=60.0,
-            checkpoints_per_decade=6, sweep_liapq_max_iterations=60_000, width=4, height=4, starts=((0, 0), (3, 0)), goals=((3, 2), (0, 2)))
+            checkpoints_per_decade=6, sweep_liapq_max_iterations=60_000, width=4, height=4,
+            starts=((0, 0), (3, 0)), goals=((3, 2), (0, 2)), deployment_episodes=20,
+            coordination_scenarios=("pocket",), coordination_seeds=(1, 2), coordination_iapq_trials=2000,
+            coordination_max_trials=30_000, coordination_max_iterations=100_000,
+            coordination_variants=("pocket-L6-x4-p0.99",), paper_rule_seeds=(1,))
     return Plan(
         quick=False, probabilities=probabilities, seeds=tuple(range(1, max(1, seeds) + 1)),
         iapq_trials=30_000, liapq_max_trials=1_000_000, liapq_max_iterations=3_000_000,
@@ -88,7 +103,10 @@ def make_plan(quick: bool, figure: str, seeds: int) -> Plan:
                      (4, 4, 3), (6, 6, 3), (8, 8, 3)),
         scale_seeds=(1, 2), scale_seeds_large=(1,), scale_max_trials=1_000_000, scale_max_iterations=500_000,
         scale_max_iterations_3=150_000, scale_max_wall_time=900.0, checkpoints_per_decade=12,
-        sweep_liapq_max_iterations=1_000_000)
+        sweep_liapq_max_iterations=1_000_000,
+        coordination_scenarios=CONFIG_SCENARIOS, coordination_seeds=tuple(range(1, max(1, seeds) + 1)),
+        coordination_seeds_large=(1, 2, 3), coordination_variants=tuple(v.name for v in variant_games()),
+        paper_rule_seeds=tuple(range(1, max(1, seeds) + 1)))
 
 
 def paper_spec(group: str, setting: str, algorithm: str, p: float, plan: Plan, **kwargs) -> RunSpec:
@@ -161,13 +179,59 @@ def build_runs(plan: Plan) -> list[RunSpec]:
                            checkpoints_per_decade=0)
             large = robots > 2 or width * height > 64
             add(spec, plan.scale_seeds_large if large and plan.scale_seeds_large else plan.scale_seeds)
+    if plan.probabilities == tuple(P_FIGURE.values()):     # --figure all: the coordination study too
+        specs.extend(coordination_runs(plan))
+    for p in plan.probabilities:
+        for eps in EPSILONS:        # the figures' LIAPQ runs with the paper's rule, for before/after
+            add(paper_spec("figures-paper-rule", f"{p_label(p)}/{liapq_name(eps)}", "liapq", p, plan, epsilon=eps,
+                           max_trials=plan.liapq_max_trials, max_iterations=plan.liapq_max_iterations,
+                           **RULES["paper"]), plan.paper_rule_seeds)
+    specs = [replace(spec, deployment_episodes=plan.deployment_episodes) for spec in specs]
     keys = [s.key for s in specs]
     assert len(keys) == len(set(keys)), "run keys must be unique"
     return specs
 
 
+def coordination_runs(plan: Plan) -> list[RunSpec]:
+    """The coordination study (``experiments/coordination.py``): config scenarios, variants, ablation."""
+    specs: list[RunSpec] = []
+    budget = dict(max_trials=plan.coordination_max_trials, max_iterations=plan.coordination_max_iterations)
+    for name in plan.coordination_scenarios:
+        game = config_game(name)
+        seeds = plan.coordination_seeds_large if game.num_robots > 2 and plan.coordination_seeds_large else \
+            plan.coordination_seeds
+        base = dict(checkpoints_per_decade=plan.checkpoints_per_decade)
+        # Three robots: 64 joint actions a state, each step costs more; smaller budgets.
+        trials = plan.coordination_iapq_trials if game.num_robots == 2 else plan.coordination_iapq_trials // 3
+        caps = dict(budget) if game.num_robots == 2 else dict(budget, max_iterations=budget["max_iterations"] // 2)
+        runs = [("iapq", "iapq", dict(max_trials=trials)), ("iql", "iql", dict(max_trials=trials))]
+        for eps in EPSILONS:
+            for rule in ("default", "paper"):
+                runs.append((f"{liapq_name(eps)}{rule_name(rule)}", "liapq", dict(epsilon=eps, **RULES[rule], **caps)))
+        for label, algorithm, extra in runs:
+            spec = coordination_spec("coordination", f"{name}/{label}", algorithm, game, **base, **extra)
+            picture = label in ("liapq-eps0.1", "liapq-eps0.1-paper")      # seed 1's team is drawn
+            specs.extend(replace(with_seed(spec, s), team_picture=picture and s == seeds[0]) for s in seeds)
+        if name in ABLATIONS:
+            for label, rule in ABLATIONS[name].items():
+                spec = coordination_spec("coordination-ablation", f"{name}/{label}", "liapq", game, epsilon=0.1,
+                                         checkpoints_per_decade=0, **rule, **budget)
+                specs.extend(with_seed(spec, s) for s in plan.coordination_seeds)
+    variants = {v.name: v.game for v in variant_games()}
+    for name in plan.coordination_variants:
+        for eps, rule in ((0.1, "default"), (0.01, "default"), (0.1, "paper")):
+            spec = coordination_spec("coordination-variants", f"{name}/{liapq_name(eps)}{rule_name(rule)}", "liapq",
+                                     variants[name], epsilon=eps, checkpoints_per_decade=0, **RULES[rule], **budget)
+            specs.extend(with_seed(spec, s) for s in plan.coordination_seeds)
+    return specs
+
+
 def estimated_cost(spec: RunSpec) -> float:
     """A rough relative cost, to start the longest runs first (better use of the workers)."""
+    if spec.group.startswith("coordination"):
+        if spec.num_robots > 2:
+            return 300.0 / (spec.epsilon ** 0.5 if spec.algorithm == "liapq" else 0.5)
+        return (20.0 if spec.algorithm != "liapq" else 3.0 / spec.epsilon ** 0.5) * spec.joint_states / 1000
     if spec.group == "scale":
         return (spec.max_iterations or 1e6) / 7000.0 * (1.0 if spec.num_robots == 2 else 3.0)
     if spec.algorithm == "liapq":

@@ -553,6 +553,10 @@ def write_report(plan: Plan, outcomes: Sequence[RunOutcome], command: str, info:
                 f"| {fmt(s.med('v_pi'), 5)} | {fmt(s.runs[0].v_star, 5)} "
                 f"| {fmt(min(s.values('reach_probability_pi')), 6)} |")
         add("")
+    # ------------------------------------------------------------------ coordination
+    from .coordination_report import coordination_section
+
+    L.extend(coordination_section(groups, plan))
     # ------------------------------------------------------------------ caps
     capped = [o for o in outcomes if not o.error and o.spec.algorithm == "liapq" and not o.halted]
     add("## Runs that hit a cap")

@@ -84,6 +84,7 @@ class RunSpec:
     labeling: str = "bellman"         # LIAPQ's Converged(s): bellman | paper
     verification_trials: int = DEFAULT_VERIFICATION_TRIALS   # 0: the paper's halt
     deployment_episodes: int = DEFAULT_DEPLOYMENT_EPISODES
+    team_picture: bool = False        # draw the learned team (figures/teams/<key>.png beside data/)
 
     def game(self) -> GridGame:
         return GridGame(self.width, self.height, self.starts, self.goals, obstacles=frozenset(self.obstacles),
@@ -158,6 +159,7 @@ class RunOutcome:
     verification_failures: int = 0
     verification_steps: int = 0
     deployment: dict | None = None      # DeploymentReport.to_json_dict(), None if not measured
+    picture_path: str = ""              # the team picture (RunSpec.team_picture), if drawn
     # The thinned per-trial series (the rows of the CSV), as arrays:
     rows_trial: np.ndarray | None = None
     rows_iterations: np.ndarray | None = None
@@ -316,6 +318,9 @@ def execute_run(spec: RunSpec, data_dir: str | None) -> RunOutcome:
         path = Path(data_dir) / f"{spec.key}.trials.csv.gz"
         write_gzip_text(path, text)
         csv_path = str(path)
+    picture_path = ""
+    if spec.team_picture and data_dir is not None:
+        picture_path = str(draw_team(spec, game, learners, summary, Path(data_dir).parent / "figures" / "teams"))
     entries, nbytes = _table_size(learners)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     rss_mb = rss / (1024.0 * 1024.0) if sys.platform == "darwin" else rss / 1024.0
@@ -328,7 +333,27 @@ def execute_run(spec: RunSpec, data_dir: str | None) -> RunOutcome:
         solved_states=list(summary.solved_states), table_entries=entries, table_bytes=nbytes,
         peak_rss_mb=rss_mb, checkpoints=checkpoints, csv_path=csv_path,
         verification_trials=summary.verification_trials, verification_failures=summary.verification_failures,
-        verification_steps=summary.verification_steps, deployment=summary.deployment, **arrays)
+        verification_steps=summary.verification_steps, deployment=summary.deployment, picture_path=picture_path,
+        **arrays)
+
+
+def team_picture_name(spec: RunSpec) -> str:
+    """Return the file name of a run's team picture."""
+    return spec.key.replace("/", "_") + ".png"
+
+
+def draw_team(spec: RunSpec, game: GridGame, learners, summary: RunSummary, directory: Path) -> Path:
+    """Draw the learned team's most likely path from s0 (``liapq_ros.picture``)."""
+    from ..core.diagnostics import most_likely_path
+    from ..picture import team_picture
+
+    directory.mkdir(parents=True, exist_ok=True)
+    deployment = summary.deployment or {}
+    rule = "the paper's rule" if spec.labeling == "paper" and not spec.verification_trials else "the default rule"
+    title = (f"{spec.setting.split('/')[0]}, LIAPQ eps = {spec.epsilon:g}, {rule}, seed {spec.seed}: "
+             f"V^pi(s0) {summary.v_pi_start:.4f} (V* {summary.v_star_start:.4f}), P(reach) "
+             f"{summary.reach_probability_pi:.3f}, deployed {deployment.get('success_rate', float('nan')):.3f}")
+    return team_picture(game, most_likely_path(game, learners), directory / team_picture_name(spec), title)
 
 
 def _final_evaluation(evaluator, game, learners, referee):
