@@ -176,23 +176,25 @@ def test_the_others_waiting_goes_into_the_histories_and_breaks_the_deadlock():
 
 
 def test_a_passing_team_keeps_its_labels_and_changes_nothing_in_a_verification_trial():
+    # The door game has p = 1: a frozen team that passed once passes every time. A halted
+    # run's team passed its frozen verification trials, so one more must pass and change nothing.
     game = door_game()
-    team = [make_learner(game, LearnerConfig(robot_index=j, algorithm="liapq")) for j in range(2)]
-    world = WorldSimulation(game, seed=1, max_trial_steps=500)
-    # learn a little first (the relaxation's paths: robot 0 E then N, robot 1 waits)
-    for trial in range(1, 30):
-        run_trial(world, team, trial, TrialKind.LEARN)
-    before = [{s: r.q.copy() for s, r in learner.records.items()} for learner in team]
+    config = RunConfig(game, tuple(LearnerConfig(j, seed=2) for j in range(2)), world_seed=2,
+                       budget=Budget(max_trials=20_000), deployment_episodes=0)
+    engine = Engine(config)
+    result = engine.run()
+    assert result.summary.halted and result.summary.reach_probability_pi == 1.0
+    team = engine.learners
+    before = [{s: (r.q.copy(), list(r.history.window)) for s, r in learner.records.items()} for learner in team]
     labels = [set(learner.solved) for learner in team]
-    last, _ = run_trial(world, team, 30, TrialKind.VERIFY)
-    if last.terminal:
-        for learner, q, solved in zip(team, before, labels):
-            assert learner.solved == solved
-            assert all(np.array_equal(learner.records[s].q, q[s]) for s in q)
-            assert set(learner.records) == set(q)
-    else:       # the team does not pass yet: it learned from the trial and dropped the labels
-        for learner in team:
-            assert not learner.start_state_solved
+    last, reports = run_trial(WorldSimulation(game, seed=9, max_trial_steps=500), team, 1, TrialKind.VERIFY)
+    assert last.terminal
+    for learner, tables, solved in zip(team, before, labels):
+        assert learner.solved == solved and learner.start_state_solved
+        assert set(learner.records) == set(tables)
+        for state, (q, window) in tables.items():
+            assert np.array_equal(learner.records[state].q, q) and list(learner.records[state].history.window) == window
+    assert all(report.start_state_solved for report in reports)
 
 
 def test_a_learning_trial_ends_when_all_stand_in_solved_states_a_verification_trial_does_not():
