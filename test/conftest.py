@@ -53,6 +53,22 @@ def _no_process_without_the_ros_marker(request, monkeypatch):
 
 
 @pytest.fixture
+def cli(capsys):
+    """Run ``liapq`` in-process: the function returned gives (exit status, stdout, stderr) of an argv."""
+    from liapq_ros.cli import main
+
+    def run(argv):
+        try:
+            status = main(argv)
+        except SystemExit as exc:           # argparse's own errors
+            status = exc.code
+        out, err = capsys.readouterr()
+        return status, out, err
+
+    return run
+
+
+@pytest.fixture
 def ros_env(request) -> dict:
     """Return the environment of this test run's own ROS domain (localhost discovery)."""
     _require_ros_marker(request)

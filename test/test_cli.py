@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from liapq_ros.cli import main
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -41,16 +40,6 @@ def paper_file(tmp_path, p):
     return path
 
 
-def run_main(capsys, argv):
-    """main(argv) in-process: (exit status, stdout, stderr)."""
-    try:
-        status = main(argv)
-    except SystemExit as exc:           # argparse's own errors
-        status = exc.code
-    out, err = capsys.readouterr()
-    return status, out, err
-
-
 def run_subprocess(args, cwd):
     env = dict(os.environ)
     env["PYTHONPATH"] = str(REPO_ROOT) + os.pathsep + env.get("PYTHONPATH", "")
@@ -62,8 +51,8 @@ def run_subprocess(args, cwd):
 # optimum
 # --------------------------------------------------------------------------------------
 @pytest.mark.parametrize("p, value, steps", [(0.99, -0.27711, 11.211), (0.8, -0.31412, 14.764)])
-def test_optimum_gives_the_paper_numbers(tmp_path, capsys, p, value, steps):
-    status, out, err = run_main(capsys, ["optimum", "--params-file", str(paper_file(tmp_path, p)), "--json"])
+def test_optimum_gives_the_paper_numbers(tmp_path, cli, p, value, steps):
+    status, out, err = cli(["optimum", "--params-file", str(paper_file(tmp_path, p)), "--json"])
     assert status == 0, err
     result = json.loads(out)
     assert round(result["v_star_start"], 5) == value
@@ -72,16 +61,16 @@ def test_optimum_gives_the_paper_numbers(tmp_path, capsys, p, value, steps):
     assert result["num_robots"] == 2 and result["joint_states"] == 64 ** 2
 
 
-def test_optimum_text_output(tmp_path, capsys):
-    status, out, _ = run_main(capsys, ["optimum", "--params-file", str(paper_file(tmp_path, 0.8))])
+def test_optimum_text_output(tmp_path, cli):
+    status, out, _ = cli(["optimum", "--params-file", str(paper_file(tmp_path, 0.8))])
     assert status == 0
     assert "-0.31412" in out and "14.764" in out
 
 
-def test_optimum_set_overrides_the_file(tmp_path, capsys):
+def test_optimum_set_overrides_the_file(tmp_path, cli):
     path = paper_file(tmp_path, 0.99)
-    status, out, _ = run_main(capsys, ["optimum", "--params-file", str(path), "--set",
-                                       "success_probability=0.8", "--json"])
+    status, out, _ = cli(["optimum", "--params-file", str(path), "--set",
+                          "success_probability=0.8", "--json"])
     assert status == 0
     assert round(json.loads(out)["v_star_start"], 5) == -0.31412
 
@@ -98,10 +87,10 @@ def test_optimum_in_a_subprocess(tmp_path):
 # --------------------------------------------------------------------------------------
 # train
 # --------------------------------------------------------------------------------------
-def test_train_json_and_output_files(tmp_path, capsys):
+def test_train_json_and_output_files(tmp_path, cli):
     out_dir = tmp_path / "run"
-    status, out, err = run_main(capsys, ["train", "--json", "--out", str(out_dir), "--max-trials", "5",
-                                         "--set", "seed=2"])
+    status, out, err = cli(["train", "--json", "--out", str(out_dir), "--max-trials", "5",
+                            "--set", "seed=2"])
     assert status == 0, err
     summary = json.loads(out)
     assert SUMMARY_KEYS <= set(summary)
@@ -123,17 +112,17 @@ def test_train_json_and_output_files(tmp_path, capsys):
             assert len(arrays["states"]) == summary["known_states"][robot]
 
 
-def test_train_is_reproducible(tmp_path, capsys):
+def test_train_is_reproducible(tmp_path, cli):
     args = ["train", "--json", "--max-trials", "4", "--set", "algorithm=iapq"]
-    _, first, _ = run_main(capsys, args)
-    _, second, _ = run_main(capsys, args)
+    _, first, _ = cli(args)
+    _, second, _ = cli(args)
     a, b = json.loads(first), json.loads(second)
     a.pop("wall_s"), b.pop("wall_s")
     assert a == b and a["algorithm"] == "iapq"
 
 
-def test_train_text_output(capsys):
-    status, out, _ = run_main(capsys, ["train", "--max-trials", "2"])
+def test_train_text_output(cli):
+    status, out, _ = cli(["train", "--max-trials", "2"])
     assert status == 0
     assert "algorithm liapq" in out and "trials 2" in out
 
@@ -166,47 +155,47 @@ def assert_one_line_error(status, err, name):
 
 @pytest.mark.parametrize("command", ["train", "optimum"])
 @pytest.mark.parametrize("args, name", BAD_SETS, ids=[name + str(i) for i, (_, name) in enumerate(BAD_SETS)])
-def test_bad_parameters_exit_2_with_one_line(tmp_path, capsys, command, args, name):
+def test_bad_parameters_exit_2_with_one_line(tmp_path, cli, command, args, name):
     out_dir = tmp_path / "out"
     extra = ["--out", str(out_dir)] if command == "train" else []
-    status, out, err = run_main(capsys, [command, *args, *extra])
+    status, out, err = cli([command, *args, *extra])
     assert_one_line_error(status, err, name)
     assert out == ""
     assert not out_dir.exists()
 
 
-def test_malformed_yaml_file(tmp_path, capsys):
+def test_malformed_yaml_file(tmp_path, cli):
     bad = tmp_path / "bad.yaml"
     bad.write_text("/**:\n  ros__parameters:\n    starts: [0, 0\n")
     out_dir = tmp_path / "out"
-    status, _, err = run_main(capsys, ["train", "--params-file", str(bad), "--out", str(out_dir)])
+    status, _, err = cli(["train", "--params-file", str(bad), "--out", str(out_dir)])
     assert_one_line_error(status, err, str(bad))
     assert not out_dir.exists()
 
 
-def test_missing_file(tmp_path, capsys):
+def test_missing_file(tmp_path, cli):
     missing = tmp_path / "missing.yaml"
     out_dir = tmp_path / "out"
-    status, _, err = run_main(capsys, ["train", "--params-file", str(missing), "--out", str(out_dir)])
+    status, _, err = cli(["train", "--params-file", str(missing), "--out", str(out_dir)])
     assert_one_line_error(status, err, str(missing))
     assert not out_dir.exists()
 
 
-def test_bad_parameter_in_a_file(tmp_path, capsys):
+def test_bad_parameter_in_a_file(tmp_path, cli):
     path = tmp_path / "p.yaml"
     path.write_text(textwrap.dedent("""\
         /**:
           ros__parameters:
             starts: [0, 0, 0, 9]
         """))
-    status, _, err = run_main(capsys, ["optimum", "--params-file", str(path)])
+    status, _, err = cli(["optimum", "--params-file", str(path)])
     assert_one_line_error(status, err, "starts")
 
 
-def test_argparse_errors_are_one_line(capsys):
-    status, _, err = run_main(capsys, ["train", "--max-trials", "many"])
+def test_argparse_errors_are_one_line(cli):
+    status, _, err = cli(["train", "--max-trials", "many"])
     assert_one_line_error(status, err, "--max-trials")
-    status, _, err = run_main(capsys, ["no-such-command"])
+    status, _, err = cli(["no-such-command"])
     assert status == 2 and "Traceback" not in err
 
 

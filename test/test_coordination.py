@@ -367,48 +367,38 @@ def test_a_run_config_knows_the_stopping_rule_defaults():
 # --------------------------------------------------------------------------------------
 # liapq train --out / play / trace (in-process)
 # --------------------------------------------------------------------------------------
-def run_main(capsys, argv):
-    from liapq_ros.cli import main
-
-    try:
-        status = main(argv)
-    except SystemExit as exc:
-        status = exc.code
-    out, err = capsys.readouterr()
-    return status, out, err
-
 
 POCKET = str(CONFIG / "pocket.yaml")
 
 
-def test_train_then_play_and_trace_a_pocket_team(tmp_path, capsys):
+def test_train_then_play_and_trace_a_pocket_team(tmp_path, cli):
     out_dir = tmp_path / "pocket"
-    status, out, _ = run_main(capsys, ["train", "--params-file", POCKET, "--out", str(out_dir), "--json"])
+    status, out, _ = cli(["train", "--params-file", POCKET, "--out", str(out_dir), "--json"])
     assert status == 0
     summary = json.loads(out)
     assert summary["deployment"]["episodes"] == 200 and summary["verification_trials"] >= 200
     assert (out_dir / "team.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    status, out, _ = run_main(capsys, ["play", "--params-file", POCKET, "--tables", str(out_dir), "--json"])
+    status, out, _ = cli(["play", "--params-file", POCKET, "--tables", str(out_dir), "--json"])
     assert status == 0
     played = json.loads(out)
     # the summary's deployment is the same episodes (seed 1, 200 episodes) played from the files
     assert {k: played[k] for k in summary["deployment"]} == summary["deployment"]
     assert played["v_pi_start"] == summary["v_pi_start"]
-    status, out, _ = run_main(capsys, ["play", "--params-file", POCKET, "--tables", str(out_dir), "--episodes", "30",
-                                       "--seed", "5", "--out", str(out_dir / "play")])
+    status, out, _ = cli(["play", "--params-file", POCKET, "--tables", str(out_dir), "--episodes", "30",
+                          "--seed", "5", "--out", str(out_dir / "play")])
     assert status == 0 and "success" in out and "30 episodes" in out
     assert json.loads((out_dir / "play" / "play_summary.json").read_text())["episodes"] == 30
-    status, out, _ = run_main(capsys, ["trace", "--params-file", POCKET, "--tables", str(out_dir)])
+    status, out, _ = cli(["trace", "--params-file", POCKET, "--tables", str(out_dir)])
     assert status == 0 and "reaches the goals" in out and "Bellman error" in out
 
 
-def test_trace_shows_where_a_team_of_the_paper_rule_loops(tmp_path, capsys):
+def test_trace_shows_where_a_team_of_the_paper_rule_loops(tmp_path, cli):
     out_dir = tmp_path / "paper"
-    status, _, _ = run_main(capsys, ["train", "--params-file", POCKET, "--set", "seed=3", "--set", "labeling=paper",
-                                     "--set", "verification_trials=0", "--set", "deployment_episodes=0",
-                                     "--out", str(out_dir)])
+    status, _, _ = cli(["train", "--params-file", POCKET, "--set", "seed=3", "--set", "labeling=paper",
+                        "--set", "verification_trials=0", "--set", "deployment_episodes=0",
+                        "--out", str(out_dir)])
     assert status == 0
-    status, out, _ = run_main(capsys, ["trace", "--params-file", POCKET, "--tables", str(out_dir), "--json"])
+    status, out, _ = cli(["trace", "--params-file", POCKET, "--tables", str(out_dir), "--json"])
     trace = json.loads(out)
     assert not trace["reached_terminal"] and trace["loop_start"] is not None
     assert all(view["solved"] for views in trace["states"] for view in views)     # certified, yet looping
@@ -419,15 +409,15 @@ def test_trace_shows_where_a_team_of_the_paper_rule_loops(tmp_path, capsys):
     (["play", "--params-file", POCKET, "--tables", ".", "--episodes", "0"], ("--episodes", ">= 1")),
     (["trace", "--params-file", POCKET, "--tables", "/nonexistent"], ("--tables",)),
 ])
-def test_play_and_trace_refuse_bad_input_with_one_line(capsys, argv, names):
-    status, out, err = run_main(capsys, argv)
+def test_play_and_trace_refuse_bad_input_with_one_line(cli, argv, names):
+    status, out, err = cli(argv)
     assert status == 2 and out == ""
     assert len(err.strip().splitlines()) == 1 and all(name in err for name in names)
 
 
-def test_tables_of_another_game_are_refused_with_one_line(tmp_path, capsys):
+def test_tables_of_another_game_are_refused_with_one_line(tmp_path, cli):
     out_dir = tmp_path / "pocket"
-    run_main(capsys, ["train", "--params-file", POCKET, "--set", "deployment_episodes=0", "--out", str(out_dir)])
-    status, _, err = run_main(capsys, ["play", "--params-file", POCKET, "--set", "success_probability=0.9",
-                                       "--tables", str(out_dir)])
+    cli(["train", "--params-file", POCKET, "--set", "deployment_episodes=0", "--out", str(out_dir)])
+    status, _, err = cli(["play", "--params-file", POCKET, "--set", "success_probability=0.9",
+                          "--tables", str(out_dir)])
     assert status == 2 and "learned on another game" in err and len(err.strip().splitlines()) == 1

@@ -20,7 +20,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from liapq_ros.cli import main
 from liapq_ros.core.errors import OutputWriteError
 from liapq_ros.core.game import GridGame
 from liapq_ros.core.learner import LearnerConfig, make_learner
@@ -43,15 +42,6 @@ def umask(mask: int):
 
 def mode(path: Path) -> int:
     return stat.S_IMODE(path.stat().st_mode)
-
-
-def run_cli(capsys, argv):
-    try:
-        status = main(argv)
-    except SystemExit as exc:
-        status = exc.code
-    out, err = capsys.readouterr()
-    return status, out, err
 
 
 def cli_subprocess(*args, timeout=120):
@@ -77,10 +67,10 @@ def assert_one_error_line(stderr: str, *needles: str) -> str:
 # Modes: like ordinary files (0o666 less the umask), not mkstemp's 0o600
 # --------------------------------------------------------------------------------------
 @pytest.mark.parametrize("mask, expected", [(0o022, 0o644), (0o002, 0o664), (0o077, 0o600)])
-def test_train_results_honour_the_umask(tmp_path, capsys, mask, expected):
+def test_train_results_honour_the_umask(tmp_path, cli, mask, expected):
     out = tmp_path / "run"
     with umask(mask):
-        status, _, err = run_cli(capsys, ["train", "--max-trials", "3", "--out", str(out)])
+        status, _, err = cli(["train", "--max-trials", "3", "--out", str(out)])
     assert status == 0, err
     files = sorted(out.iterdir())
     assert [p.name for p in files] == ["robot_0_tables.npz", "robot_1_tables.npz", "summary.json", "team.png",
@@ -226,11 +216,11 @@ def test_streamed_trials_csv_on_a_full_disk(small_disk):
 
 
 @pytest.mark.ros
-def test_a_read_only_file_system(tmp_path, capsys):
+def test_a_read_only_file_system(tmp_path, cli):
     with tmpfs(tmp_path / "ro", "ro,size=16k") as directory:
         with pytest.raises(OutputWriteError) as info:
             atomic_write_text(directory / "summary.json", "{}")
         assert info.value.errno == 30 and "EROFS" in str(info.value)
-        status, out, err = run_cli(capsys, ["train", "--max-trials", "2", "--out", str(directory / "run")])
+        status, out, err = cli(["train", "--max-trials", "2", "--out", str(directory / "run")])
         assert status == 2
         assert_one_error_line(err, "liapq train: error: --out: cannot write", str(directory / "run"), "EROFS")
