@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import time
 
+import numpy as np
 import pytest
 
 from liapq_ros.cli import main
@@ -70,3 +71,20 @@ def test_a_learner_in_mode_play_without_tables_is_refused_with_one_line(tmp_path
     assert result.returncode == 2
     assert "tables_dir" in result.stderr and "robot_0_tables.npz" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_a_coordination_scenario_over_ros_is_the_in_process_run(tmp_path, capsys, liapq):
+    """The pocket trained over ROS: the same trials, verification, deployment and tables as in-process."""
+    local_out, ros_out = tmp_path / "local", tmp_path / "ros"
+    local = in_process(capsys, ["train", "--params-file", POCKET, "--out", str(local_out), "--json"])
+    result = liapq("launch", "--params-file", POCKET, "--out", str(ros_out), "--json", timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    ros = json.loads((ros_out / "summary.json").read_text())
+    assert local["halted"] and local["verification_trials"] >= 200 and local["deployment"]["episodes"] == 200
+    for key in set(local) - {"wall_s"}:
+        assert ros[key] == local[key], key
+    assert (ros_out / "trials.csv").read_text() == (local_out / "trials.csv").read_text()
+    for robot in (0, 1):
+        with np.load(ros_out / f"robot_{robot}_tables.npz") as a, np.load(local_out / f"robot_{robot}_tables.npz") as b:
+            for name in ("q", "updates", "history", "reward_sums", "solved", "transitions"):
+                assert np.array_equal(a[name], b[name]), (robot, name)
