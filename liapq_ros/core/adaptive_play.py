@@ -16,6 +16,7 @@ distinct ones), so that a window's distribution is built once, not at every chan
 
 from __future__ import annotations
 
+from .draws import NumpyDraws, draws_for
 from .errors import ParameterError
 
 from collections import deque
@@ -124,6 +125,7 @@ class AdaptivePlay:
         self.num_actions = num_actions
         # The empirical distributions of samples, by their counts (few distinct ones).
         self._sample_distributions: dict[tuple[int, ...], np.ndarray] = {}
+        self._draws: NumpyDraws | None = None       # draws_for(the generator of the last sample)
 
     def samples(self, history: OpponentHistory | None) -> bool:
         """Whether acting draws a sample of H_j(s) (the window is longer than ``sample_size``)."""
@@ -143,12 +145,19 @@ class AdaptivePlay:
         """
         Return the empirical distribution of ``sample_size`` entries of a longer window.
 
-        One ``rng.choice(len(history), size=sample_size, replace=False)`` (the only draw).
+        The draws of one ``rng.choice(len(history), size=sample_size, replace=False)`` (the
+        only draws), made by ``liapq_ros.core.draws``: the same entries.
         """
+        draws = self._draws
+        if draws is None or draws.rng is not rng:
+            draws = self._draws = draws_for(rng)
+        return self.sample_with(history, num_other_actions, draws)
+
+    def sample_with(self, history: OpponentHistory, num_other_actions: int, draws: NumpyDraws) -> np.ndarray:
+        """Return :meth:`draw_sample` with the draws of ``draws`` (``liapq_ros.core.draws``)."""
         sample_size, window = self.sample_size, history.window
-        picks = rng.choice(len(window), size=sample_size, replace=False)
         counts = [0] * num_other_actions
-        for i in picks.tolist():
+        for i in draws.choice_picks(len(window), sample_size):
             counts[window[i]] += 1
         key = tuple(counts)
         distribution = self._sample_distributions.get(key)
@@ -193,6 +202,16 @@ def break_ties(utilities: Sequence[float] | np.ndarray, rng: np.random.Generator
         return utilities.index(best_value)           # the unique maximum (the usual case)
     best = [a for a, u in enumerate(utilities) if u >= threshold]
     return best[int(rng.integers(len(best)))]
+
+
+def break_ties_with(utilities: list[float], draws: NumpyDraws) -> int:
+    """Return :func:`break_ties` of a list with the draws of ``draws`` (``liapq_ros.core.draws``)."""
+    best_value = max(utilities)
+    threshold = best_value - TIE_TOLERANCE
+    if len(utilities) == 1 or sorted(utilities)[-2] < threshold:
+        return utilities.index(best_value)
+    best = [a for a, u in enumerate(utilities) if u >= threshold]
+    return best[draws.integer(len(best))]
 
 
 def greedy(utilities: Sequence[float] | np.ndarray) -> int:

@@ -39,7 +39,9 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import ParameterError
-from .adaptive_play import AdaptivePlay, OpponentHistory, break_ties, greedy, uniform_distribution
+from .adaptive_play import (AdaptivePlay, OpponentHistory, break_ties_with, greedy,
+                            uniform_distribution)
+from .draws import NumpyDraws, draws_for
 from .game import NUM_ACTIONS, GridGame
 from .protocol import NO_ACTION, NO_STATE, ActionReply, StepObservation, TrialKind, TrialReport
 from .relaxation import learn_relaxation, solve_relaxation
@@ -139,6 +141,7 @@ class AdaptivePlayQLearner:
         self.config = config
         self.robot = config.robot_index
         self.rng = np.random.default_rng([config.seed, 1, config.robot_index])
+        self._draws: NumpyDraws = draws_for(self.rng)    # the same draws as self.rng's methods, cheaper
         self.strategy = AdaptivePlay(config.memory, config.sample_size, config.exploration, NUM_ACTIONS)
         self.learning_rate = SearchThenConverge(config.learning_rate, config.learning_rate_decay)
         self.num_other_actions = NUM_ACTIONS ** (game.num_robots - 1)
@@ -202,7 +205,7 @@ class AdaptivePlayQLearner:
             return self._unlearned_utilities[(state // self._cell_weight) % self._cells]
         utilities = record.utilities
         if utilities is None:
-            utilities = record.utilities = (record.q @ record.history.distribution()).tolist()
+            utilities = record.utilities = record.q.dot(record.history.distribution()).tolist()
         return utilities
 
     def greedy_action(self, state: int) -> int:
@@ -216,23 +219,26 @@ class AdaptivePlayQLearner:
         """Adaptive play in ``state``: sampled best response with exploration.
 
         The same draws and the same action as ``self.strategy.select(q, H_j(s), rng)``
-        (see there for the draw order). When no sample is drawn (the window is not longer
-        than ``sample_size``) the product Q @ Pi_hat is the cached whole-window one.
+        (see there for the draw order), drawn through ``liapq_ros.core.draws``. When no
+        sample is drawn (the window is not longer than ``sample_size``) the product
+        Q @ Pi_hat is the cached whole-window one.
         """
-        rng = self.rng
-        if rng.random() < self._exploration:
-            return int(rng.integers(NUM_ACTIONS))
+        draws = self._draws
+        if draws.rng is not self.rng:
+            draws = self._draws = draws_for(self.rng)
+        if draws.random() < self._exploration:
+            return draws.integer(NUM_ACTIONS)
         record = self.records.get(state)
         if record is None:
             utilities = self._unlearned_play_utilities[(state // self._cell_weight) % self._cells]
         elif len(record.history.window) <= self._sample_size:
             utilities = record.utilities                           # self.utilities(state), inlined
             if utilities is None:
-                utilities = record.utilities = (record.q @ record.history.distribution()).tolist()
+                utilities = record.utilities = record.q.dot(record.history.distribution()).tolist()
         else:
-            sample = self.strategy.draw_sample(record.history, self.num_other_actions, rng)
-            utilities = (record.q @ sample).tolist()
-        return break_ties(utilities, rng)
+            sample = self.strategy.sample_with(record.history, self.num_other_actions, draws)
+            utilities = record.q.dot(sample).tolist()
+        return break_ties_with(utilities, draws)
 
     def observe(self, state: int, joint_action: int, reward: float, next_state: int,
                 record_history: bool = True) -> None:
@@ -249,7 +255,13 @@ class AdaptivePlayQLearner:
         own = (joint_action // w) % NUM_ACTIONS
         others = joint_action % w + (joint_action // (w * NUM_ACTIONS)) * w
         if record_history:
-            record.history.record(others)
+            history = record.history                  # record.history.record(others), inlined
+            window, counts = history.window, history.counts
+            if len(window) == window.maxlen:
+                counts[window[0]] -= 1
+            window.append(others)
+            counts[others] += 1
+            history._distribution = None
         record.utilities = None          # the window changed (s' may be s)
         if next_state == self._terminal:
             target = reward
@@ -261,7 +273,7 @@ class AdaptivePlayQLearner:
                 next_utilities = next_record.utilities
                 if next_utilities is None:
                     next_utilities = next_record.utilities = \
-                        (next_record.q @ next_record.history.distribution()).tolist()
+                        next_record.q.dot(next_record.history.distribution()).tolist()
             target = reward + self._discount * max(next_utilities)
         # Python floats and ints (``item``): the same IEEE arithmetic as on numpy scalars.
         q, updates = record.q, record.updates
@@ -271,7 +283,8 @@ class AdaptivePlayQLearner:
         updates[own, others] = n + 1
         record.total_updates += 1
         record.utilities = None
-        record.reward_sums[own, others] += reward
+        reward_sums = record.reward_sums
+        reward_sums[own, others] = reward_sums.item(own, others) + reward
         # The observed transition and Pr_j(Z | s, a_j) <- (1 - mu) Pr + mu [s' is new for (s, a_j)].
         successors = record.transitions[own]
         seen = successors.get(next_state)
@@ -297,22 +310,22 @@ class AdaptivePlayQLearner:
         and act by adaptive play; verification and deployment trials go to
         :meth:`_handle_verification` and :meth:`_handle_play`.
         """
-        if observation.kind != TrialKind.LEARN:
-            if observation.kind == TrialKind.PLAY:
+        kind = observation.kind
+        if kind:                                      # not TrialKind.LEARN (0)
+            if kind == TrialKind.PLAY:
                 return self._handle_play(observation)
             return self._handle_verification(observation)
         stats = self.stats
+        state = observation.next_state
         if observation.step == 0:
             stats.trial_steps = 0
-            stats.trial_states = [observation.next_state]
+            stats.trial_states = [state]
         if observation.joint_action != NO_ACTION:     # observation.has_transition
-            self.observe(observation.state, observation.joint_action, observation.rewards[self.robot],
-                         observation.next_state)
+            self.observe(observation.state, observation.joint_action, observation.rewards[self.robot], state)
             stats.trial_steps += 1
-            stats.trial_states.append(observation.next_state)
+            stats.trial_states.append(state)
         if observation.trial_end:
             return self.end_trial(observation.trial)
-        state = observation.next_state
         return ActionReply(observation.trial, observation.step, self.robot, self.act(state),
                            self.is_solved(state))
 
@@ -379,15 +392,18 @@ class AdaptivePlayQLearner:
         not longer), ties broken by the generator; in a state without a record, the
         relaxation's best response to the uniform distribution.
         """
+        draws = self._draws
+        if draws.rng is not self.rng:
+            draws = self._draws = draws_for(self.rng)
         record = self.records.get(state)
         if record is None:
             utilities = self._unlearned_play_utilities[(state // self._cell_weight) % self._cells]
         elif len(record.history.window) <= self._sample_size:
             utilities = self.utilities(state)
         else:
-            sample = self.strategy.draw_sample(record.history, self.num_other_actions, self.rng)
-            utilities = (record.q @ sample).tolist()
-        return break_ties(utilities, self.rng)
+            sample = self.strategy.sample_with(record.history, self.num_other_actions, draws)
+            utilities = record.q.dot(sample).tolist()
+        return break_ties_with(utilities, draws)
 
     def begin_deployment(self, seed: int) -> None:
         """Draw the deployed robot's randomness from stream ``[seed, 4, j]`` from now on."""
@@ -524,7 +540,7 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         if cached is None:
             utilities = record.utilities
             if utilities is None:
-                utilities = record.utilities = (record.q @ record.history.distribution()).tolist()
+                utilities = record.utilities = record.q.dot(record.history.distribution()).tolist()
             best = greedy(utilities)
             frequent = record.history.frequent(self.config.delta)     # Pi_hat(a_-j) >= delta
             successors = tuple(nxt for nxt, others in record.transitions[best].items()
@@ -571,37 +587,55 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         record = self.records.get(state)
         if record is None:
             return None
-        gamma = self._discount
         backups = np.full(record.q.shape, np.nan)
-        counts = record.updates
+        for own, other, value in self._backups(record):
+            backups[own, other] = value
+        return backups
+
+    def _backups(self, record: StateRecord) -> list[tuple[int, int, float]]:
+        """(a_j, a_-j, B) of every observed joint action (n(s, a) > 0) of ``record``, row by row.
+
+        In Python floats, in the order of operations of the array expressions
+        ``expected[a] += n(s, a, s') V_j(s')`` (over the transitions in their order, from
+        0.0) and ``(reward_sums + gamma * expected) / n(s, a)``: the same IEEE results.
+        """
         value = self.state_value
-        expected = np.zeros(record.q.shape)
+        expected: dict[tuple[int, int], float] = {}
         for own, successors in enumerate(record.transitions):
             for nxt, others in successors.items():
                 v = value(nxt)
                 for other, count in others.items():
-                    expected[own, other] += count * v
-        seen = counts > 0
-        backups[seen] = (record.reward_sums[seen] + gamma * expected[seen]) / counts[seen]
+                    key = (own, other)
+                    expected[key] = expected.get(key, 0.0) + count * v
+        gamma = self._discount
+        reward_sums = record.reward_sums
+        backups = []
+        for own, row in enumerate(record.updates.tolist()):
+            for other, count in enumerate(row):
+                if count:
+                    backups.append((own, other, (reward_sums.item(own, other)
+                                                 + gamma * expected.get((own, other), 0.0)) / count))
         return backups
 
     def bellman_error(self, state: int) -> float:
         """LRTDP's residual |V_j(s) - max_a sum Pi_hat B(s, a, .)| on the empirical model."""
-        backups = self.model_backups(state)
-        if backups is None:
+        record = self.records.get(state)
+        if record is None:
             return 0.0
-        record = self.records[state]
-        backed_up = np.where(np.isnan(backups), record.q, backups) @ record.history.distribution()
-        return abs(self.state_value(state) - float(backed_up.max()))
+        # B where observed, Q elsewhere: np.where(np.isnan(model_backups), q, model_backups)
+        backed_up = record.q.copy()
+        for own, other, value in self._backups(record):
+            backed_up[own, other] = value
+        return abs(self.state_value(state) - max(backed_up.dot(record.history.distribution()).tolist()))
 
     def backup(self, state: int) -> None:
         """LRTDP's update: Q(s, a_j, a_-j) <- B(s, a_j, a_-j) for every observed joint action."""
-        backups = self.model_backups(state)
-        if backups is None:
+        record = self.records.get(state)
+        if record is None:
             return
-        record = self.records[state]
-        seen = ~np.isnan(backups)
-        record.q[seen] = backups[seen]
+        q = record.q
+        for own, other, value in self._backups(record):     # all computed before any is set
+            q[own, other] = value
         record.utilities = None
         record.summary = record.greedy_successors = None
         self._reachable.changed_states.add(state)

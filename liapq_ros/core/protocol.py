@@ -64,7 +64,12 @@ class TrialKind(IntEnum):
 VERIFICATION_LOOP_VISITS = 10
 
 
-@dataclass(frozen=True)
+# The three messages of every step are frozen dataclasses with a hand-written __init__ that
+# fills the instance dict directly: the generated frozen __init__ sets every field through
+# object.__setattr__, about four times slower, and the engine makes n + 1 of them per step.
+
+
+@dataclass(frozen=True, init=False)
 class StepObservation:
     """One step of the game as every learner sees it."""
 
@@ -78,12 +83,25 @@ class StepObservation:
     trial_end: bool             # the trial ends with this observation
     kind: int = TrialKind.LEARN  # the trial's kind (TrialKind)
 
+    def __init__(self, trial: int, step: int, state: int, joint_action: int, rewards: tuple[float, ...],
+                 next_state: int, terminal: bool, trial_end: bool, kind: int = TrialKind.LEARN):
+        fields = self.__dict__
+        fields["trial"] = trial
+        fields["step"] = step
+        fields["state"] = state
+        fields["joint_action"] = joint_action
+        fields["rewards"] = rewards
+        fields["next_state"] = next_state
+        fields["terminal"] = terminal
+        fields["trial_end"] = trial_end
+        fields["kind"] = kind
+
     @property
     def has_transition(self) -> bool:
         return self.joint_action != NO_ACTION
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class ActionReply:
     """A learner's action for ``next_state`` of observation (trial, step)."""
 
@@ -93,8 +111,16 @@ class ActionReply:
     action: int
     in_solved_state: bool       # next_state is solved (or terminal) for this learner
 
+    def __init__(self, trial: int, step: int, robot: int, action: int, in_solved_state: bool):
+        fields = self.__dict__
+        fields["trial"] = trial
+        fields["step"] = step
+        fields["robot"] = robot
+        fields["action"] = action
+        fields["in_solved_state"] = in_solved_state
 
-@dataclass(frozen=True)
+
+@dataclass(frozen=True, init=False)
 class TrialReport:
     """What a learner says after the end-of-trial labeling (CheckSolved)."""
 
@@ -107,6 +133,19 @@ class TrialReport:
     proposal_updates: int       # Q-value updates made so far in the proposed state
     solved_states: int          # joint states this learner has labeled solved
     known_states: int           # joint states this learner has updated Q-values in
+
+    def __init__(self, trial: int, robot: int, steps: int, iterations: int, start_state_solved: bool,
+                 proposal: int, proposal_updates: int, solved_states: int, known_states: int):
+        fields = self.__dict__
+        fields["trial"] = trial
+        fields["robot"] = robot
+        fields["steps"] = steps
+        fields["iterations"] = iterations
+        fields["start_state_solved"] = start_state_solved
+        fields["proposal"] = proposal
+        fields["proposal_updates"] = proposal_updates
+        fields["solved_states"] = solved_states
+        fields["known_states"] = known_states
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,9 @@ from typing import Sequence
 
 import numpy as np
 
+from .draws import NumpyDraws, draws_for
 from .errors import ParameterError
-from .game import GridGame
+from .game import NUM_ACTIONS, GridGame
 from .protocol import (NO_ACTION, VERIFICATION_LOOP_VISITS, ActionReply, StepObservation, TrialKind,
                        TrialOutcome)
 
@@ -19,7 +20,8 @@ class WorldSimulation:
     A trial ends when the state is terminal or after ``max_trial_steps`` steps; a learning
     trial (LIAPQ) also when every learner replied that it stands in a state it has solved;
     a verification trial also when a joint state comes back too often (a livelock, see
-    ``protocol.py``). The generator is drawn only by :meth:`GridGame.sample_step`.
+    ``protocol.py``). The generator is drawn only for the moves of a step, as by
+    :meth:`GridGame.sample_step` (inlined in :meth:`advance` with ``liapq_ros.core.draws``).
 
     ``iterations`` counts the joint steps the learners learn from: every step of a
     learning trial, and every step of a verification trial that failed.
@@ -31,6 +33,7 @@ class WorldSimulation:
         self.game = game
         self.max_trial_steps = max_trial_steps
         self.rng = np.random.default_rng([seed, 0])
+        self._draws: NumpyDraws = draws_for(self.rng)    # the same draws as self.rng's methods, cheaper
         self.trial = 0
         self.step = 0
         self.kind = TrialKind.LEARN
@@ -45,6 +48,8 @@ class WorldSimulation:
         self._collisions = 0
         self._return = 0.0
         self._discount_power = 1.0
+        self._verifies = False
+        self._counts_collisions = game.collision_reward != game.step_reward
 
     def begin_deployment(self, seed: int) -> None:
         """Draw from the deployment stream ``[seed, 4]`` from now on (``core.deployment``)."""
@@ -53,6 +58,7 @@ class WorldSimulation:
     def start_trial(self, trial: int, start_state: int, kind: int = TrialKind.LEARN) -> StepObservation:
         """Reset to ``start_state`` for ``trial`` of ``kind``: step 0, no transition."""
         self.trial, self.step, self.state, self.kind = trial, 0, start_state, TrialKind(kind)
+        self._verifies = self.kind.verifies
         self._visits = {start_state: 1}
         self._played, self._collisions, self._return, self._discount_power = 0, 0, 0.0, 1.0
         terminal = self.game.is_terminal(start_state)
@@ -71,7 +77,7 @@ class WorldSimulation:
         game = self.game
         kind = self.kind
         self.step += 1
-        if kind == TrialKind.LEARN:
+        if not kind:                                # TrialKind.LEARN
             for reply in replies:
                 if not reply.in_solved_state:
                     break
@@ -82,26 +88,38 @@ class WorldSimulation:
                 return StepObservation(self.trial, self.step, self.state, NO_ACTION, zeros, self.state,
                                        False, True, kind)
         actions = [reply.action for reply in replies]
-        next_state, rewards = game.sample_step(self.state, actions, self.rng)
-        joint_action = game.encode_action(actions)
+        state = self.state
+        if state == self._terminal:                 # game.sample_step(state, actions, self.rng), inlined
+            next_state, rewards = state, (0.0,) * game.num_robots
+        else:
+            draws = self._draws
+            if draws.rng is not self.rng:
+                draws = self._draws = draws_for(self.rng)
+            p = game.success_probability
+            # The same comparisons as ``rng.random(n) < p``, as Python bools.
+            next_state, rewards = game.outcome(state, actions, [d < p for d in draws.randoms(len(actions))])
+        joint_action, base = 0, 1                   # game.encode_action(actions), inlined
+        for a in actions:
+            joint_action += int(a) * base
+            base *= NUM_ACTIONS
         terminal = next_state == self._terminal
-        self.trial_over = terminal or self.step >= self.max_trial_steps
-        if kind.verifies and not self.trial_over:
+        trial_over = terminal or self.step >= self.max_trial_steps
+        if self._verifies and not trial_over:
             visits = self._visits[next_state] = self._visits.get(next_state, 0) + 1
-            self.trial_over = visits > VERIFICATION_LOOP_VISITS
-        observation = StepObservation(self.trial, self.step, self.state, joint_action, rewards, next_state,
-                                      terminal, self.trial_over, kind)
+            trial_over = visits > VERIFICATION_LOOP_VISITS
+        self.trial_over = trial_over
+        observation = StepObservation(self.trial, self.step, state, joint_action, rewards, next_state,
+                                      terminal, trial_over, kind)
         self.state = next_state
         self.steps_played += 1
         self._played += 1
-        if kind == TrialKind.LEARN:
+        if not kind:
             self.iterations += 1
-        collision = game.collision_reward
-        if any(r == collision for r in rewards) and collision != game.step_reward:
+        if self._counts_collisions and game.collision_reward in rewards:
             self._collisions += 1
         self._return += self._discount_power * (sum(rewards) / len(rewards))
         self._discount_power *= game.discount
-        if self.trial_over:
+        if trial_over:
             self._finish(terminal)
         return observation
 

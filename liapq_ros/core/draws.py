@@ -1,0 +1,278 @@
+"""
+The learning loop's random draws, made cheaper, bit for bit those of numpy's Generator.
+
+The learners and the world draw a few numbers at every step (a uniform for exploration,
+an index among tied actions, a sample of a window without replacement, one uniform per
+robot for the moves), and numpy spends most of the time of such small calls on argument
+handling, not on the generator: ``choice(10, size=5, replace=False)`` takes about 10 us
+for 9 random words. :func:`draws_for` returns an object that makes the same draws from
+the same generator, the same values and the generator left in the same state, for a
+fraction of the cost. A test compares them with numpy's methods (``test/test_draws.py``),
+and the run fingerprints (``benchmarks/fingerprint_core.py``) cover every draw of a run.
+
+What numpy does with PCG64 (``numpy/random/_generator.pyx``, ``_bounded_integers.pyx``,
+``src/distributions/distributions.c``):
+
+* ``random()``: one 64-bit output x, ``(x >> 11) * 2**-53``; ``random(n)``: n of them.
+* ``integers(n)`` (int64, ``n <= 2**32``): Lemire's method on one 32-bit word w,
+  ``(w * n) >> 32``, with a rejection (and a further word) only when the low 32 bits of
+  the product are below ``2**32 mod n`` (probability below ``n / 2**32``); no word for
+  ``n = 1``.
+* ``choice(population, size, replace=False)`` (no ``p``, population at most 10,000):
+  Floyd's algorithm, a bounded integer on [0, j] as above for j = population - size, ...,
+  population - 1 (``j`` itself when the value was picked already), then a Fisher-Yates
+  shuffle of the picks, a bounded integer on [0, i] for i = size - 1, ..., 1. The
+  shuffle only orders the picks: :meth:`Draws.choice_picks` draws its words (and checks
+  them for rejections) but does not apply it, so it returns the same set in another order.
+* 32-bit words come two per 64-bit output, low half first; the high half waits in the
+  bit generator's state (``has_uint32``, ``uinteger``) for the next 32-bit draw, and
+  64-bit draws (``random``) do not touch it.
+
+:class:`Draws` draws 64-bit outputs with ``bit_generator.random_raw`` and reads and writes
+the waiting half through ctypes views at its offset in numpy's ``pcg64_state`` (after
+the state pointer). That layout and the methods' results are checked once per process
+against numpy on a scratch generator; any other bit generator, or a failed check, gets
+:class:`NumpyDraws`, which calls numpy's methods.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+
+_WORD = 0xFFFFFFFF
+_DOUBLE = 1.0 / 9007199254740992.0      # 2**-53, as numpy's next_double
+#: Above this population numpy's choice shuffles the tail of a full permutation instead.
+FLOYD_MAX_POPULATION = 10_000
+
+
+class NumpyDraws:
+    """The draws as numpy's Generator methods (the reference, and the fallback)."""
+
+    __slots__ = ("rng",)
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+
+    def __reduce__(self):
+        # Copies and pickles are made anew for the copied generator: Draws' ctypes views
+        # point into this generator's memory.
+        return draws_for, (self.rng,)
+
+    def random(self) -> float:
+        """Return ``rng.random()``."""
+        return self.rng.random()
+
+    def randoms(self, n: int) -> list[float]:
+        """Return ``rng.random(n).tolist()``."""
+        return self.rng.random(n).tolist()
+
+    def integer(self, n: int) -> int:
+        """Return ``int(rng.integers(n))``."""
+        return int(self.rng.integers(n))
+
+    def choice_picks(self, population: int, size: int) -> list[int]:
+        """Return the indices ``rng.choice(population, size, replace=False)`` picks."""
+        return self.rng.choice(population, size=size, replace=False).tolist()
+
+
+class Draws(NumpyDraws):
+    """The same draws as :class:`NumpyDraws` from a PCG64 generator, without numpy's call overhead.
+
+    :meth:`choice_picks` returns the picks in another order than numpy (module doc).
+    """
+
+    __slots__ = ("_raw", "_buffered", "_half", "_plans")
+
+    def __init__(self, rng: np.random.Generator):
+        super().__init__(rng)
+        bit_generator = rng.bit_generator
+        self._raw = bit_generator.random_raw
+        self._buffered, self._half = _buffer_views(bit_generator)
+        self._plans: dict[tuple[int, int], tuple[int, tuple[int, ...], tuple[int, ...]]] = {}
+
+    def random(self) -> float:
+        """Return ``rng.random()``."""
+        return (self._raw() >> 11) * _DOUBLE
+
+    def randoms(self, n: int) -> list[float]:
+        """Return ``rng.random(n).tolist()``."""
+        return [(x >> 11) * _DOUBLE for x in self._raw(n).tolist()]
+
+    def integer(self, n: int) -> int:
+        """Return ``int(rng.integers(n))`` (``1 <= n <= 2**32``)."""
+        if n == 1:
+            return 0
+        if n > 1 << 32:
+            return int(self.rng.integers(n))
+        buffered = self._buffered
+        if buffered.value:
+            word = self._half.value
+            buffered.value = 0
+        else:
+            x = self._raw()
+            word = x & _WORD
+            self._half.value = x >> 32
+            buffered.value = 1
+        m = word * n
+        if (m & _WORD) < n:
+            threshold = (1 << 32) % n
+            while (m & _WORD) < threshold:
+                m = self._word() * n
+        return m >> 32
+
+    def _word(self) -> int:
+        """Return the next 32-bit word, as numpy's next_uint32."""
+        buffered = self._buffered
+        if buffered.value:
+            buffered.value = 0
+            return self._half.value
+        x = self._raw()
+        self._half.value = x >> 32
+        buffered.value = 1
+        return x & _WORD
+
+    def choice_picks(self, population: int, size: int) -> list[int]:
+        """Return the indices ``rng.choice(population, size, replace=False)`` picks (another order)."""
+        if population > FLOYD_MAX_POPULATION:
+            return super().choice_picks(population, size)
+        plan = self._plans.get((population, size))
+        if plan is None:
+            plan = self._plans[(population, size)] = _choice_plan(population, size)
+        words_needed, floyd, shuffle = plan
+        buffered, half = self._buffered, self._half
+        words = []
+        if buffered.value:
+            words.append(half.value)
+            words_needed -= 1
+        raws = self._raw((words_needed + 1) >> 1).tolist() if words_needed > 0 else []
+        for x in raws:
+            words.append(x & _WORD)
+            words.append(x >> 32)
+        # The usual case, no rejection. A product whose low word is below its bound may be
+        # a rejection: then everything is decided again word by word (_choice_in_order).
+        k = 0
+        chosen: list[int] = []
+        for bound in floyd:
+            if bound == 1:
+                chosen.append(0)        # j = 0: no word drawn
+                continue
+            m = words[k] * bound
+            k += 1
+            if (m & _WORD) < bound:
+                return self._choice_in_order(words, raws, population, size)
+            v = m >> 32
+            chosen.append(bound - 1 if v in chosen else v)
+        for bound in shuffle:
+            if ((words[k] * bound) & _WORD) < bound:
+                return self._choice_in_order(words, raws, population, size)
+            k += 1
+        self._leave(words, k, raws[-1] if raws else None)
+        return chosen
+
+    def _choice_in_order(self, words: list[int], raws: list[int], population: int, size: int) -> list[int]:
+        """Floyd and the shuffle word by word, with Lemire's rejections (more words when needed)."""
+        raw = self._raw
+        k = 0
+        last_raw = raws[-1] if raws else None
+
+        def bounded(j: int) -> int:
+            nonlocal k, last_raw
+            if j == 0:
+                return 0
+            bound = j + 1
+            threshold = (1 << 32) % bound
+            while True:
+                if k == len(words):
+                    last_raw = int(raw())
+                    words.append(last_raw & _WORD)
+                    words.append(last_raw >> 32)
+                m = words[k] * bound
+                k += 1
+                if (m & _WORD) >= threshold:
+                    return m >> 32
+
+        chosen: list[int] = []
+        for j in range(population - size, population):
+            v = bounded(j)
+            chosen.append(j if v in chosen else v)
+        for i in range(size - 1, 0, -1):
+            bounded(i)
+        self._leave(words, k, last_raw)
+        return chosen
+
+    def _leave(self, words: list[int], used: int, last_raw: int | None) -> None:
+        """Leave the unused high half of the last 64-bit output waiting, as next_uint32 does."""
+        if used < len(words):
+            self._buffered.value = 1
+            self._half.value = words[used]
+        else:
+            self._buffered.value = 0
+            if last_raw is not None:
+                self._half.value = last_raw >> 32
+
+
+def draws_for(rng: np.random.Generator) -> NumpyDraws:
+    """Return the cheapest exact draws for ``rng``: :class:`Draws` for PCG64 (checked), else numpy's."""
+    if type(rng.bit_generator) is np.random.PCG64 and _checked():
+        return Draws(rng)
+    return NumpyDraws(rng)
+
+
+def _choice_plan(population: int, size: int) -> tuple[int, tuple[int, ...], tuple[int, ...]]:
+    """(32-bit words drawn without rejections, Floyd's bounds j + 1, the shuffle's bounds i + 1)."""
+    floyd = tuple(j + 1 for j in range(population - size, population))
+    shuffle = tuple(i + 1 for i in range(size - 1, 0, -1))
+    return sum(1 for bound in floyd + shuffle if bound > 1), floyd, shuffle
+
+
+def _buffer_views(bit_generator: np.random.PCG64) -> tuple[ctypes.c_int, ctypes.c_uint32]:
+    """Return ctypes views of ``has_uint32`` and ``uinteger`` in numpy's ``pcg64_state``."""
+    address = bit_generator.ctypes.state_address
+    pointer = ctypes.sizeof(ctypes.c_void_p)
+    return ctypes.c_int.from_address(address + pointer), ctypes.c_uint32.from_address(address + pointer + 4)
+
+
+_CHECKED: bool | None = None
+
+
+def _checked() -> bool:
+    """Whether :class:`Draws` is numpy's on this numpy (decided once per process)."""
+    global _CHECKED
+    if _CHECKED is None:
+        try:
+            _CHECKED = compare_with_numpy(np.random.default_rng(20070514), 400)
+        except Exception:       # any surprise: numpy's methods
+            _CHECKED = False
+    return _CHECKED
+
+
+def compare_with_numpy(scratch: np.random.Generator, rounds: int) -> bool:
+    """Return whether :class:`Draws` on a copy of ``scratch`` makes numpy's draws for ``rounds`` rounds.
+
+    Each round makes every kind of draw, with sizes from a separate generator; the values
+    and the generators' states (the waiting half included) must stay equal.
+    """
+    state = scratch.bit_generator.state
+    copy = np.random.Generator(np.random.PCG64())
+    copy.bit_generator.state = state
+    buffered, half = _buffer_views(copy.bit_generator)
+    if (buffered.value, half.value) != (state["has_uint32"], state["uinteger"]):
+        return False
+    reference, fast = NumpyDraws(scratch), Draws(copy)
+    shapes = np.random.default_rng(rounds)
+    for _ in range(rounds):
+        population = int(shapes.integers(1, 21))
+        size = int(shapes.integers(1, population + 1))
+        bound = int(shapes.integers(1, 40))
+        count = int(shapes.integers(1, 4))
+        if sorted(reference.choice_picks(population, size)) != sorted(fast.choice_picks(population, size)):
+            return False
+        if reference.integer(bound) != fast.integer(bound):
+            return False
+        if reference.random() != fast.random() or reference.randoms(count) != fast.randoms(count):
+            return False
+        if scratch.bit_generator.state != copy.bit_generator.state:
+            return False
+    return True
