@@ -83,14 +83,13 @@ class Draws(NumpyDraws):
     :meth:`choice_picks` returns the picks in another order than numpy (module doc).
     """
 
-    __slots__ = ("_raw", "_buffered", "_half", "_plans")
+    __slots__ = ("_raw", "_buffered", "_half")
 
     def __init__(self, rng: np.random.Generator):
         super().__init__(rng)
         bit_generator = rng.bit_generator
         self._raw = bit_generator.random_raw
         self._buffered, self._half = _buffer_views(bit_generator)
-        self._plans: dict[tuple[int, int], tuple[int, tuple[int, ...], tuple[int, ...]]] = {}
 
     def random(self) -> float:
         """Return ``rng.random()``."""
@@ -137,45 +136,23 @@ class Draws(NumpyDraws):
         """Return the indices ``rng.choice(population, size, replace=False)`` picks (another order)."""
         if population > FLOYD_MAX_POPULATION:
             return super().choice_picks(population, size)
-        plan = self._plans.get((population, size))
-        if plan is None:
-            plan = self._plans[(population, size)] = _choice_plan(population, size)
-        words_needed, floyd, shuffle = plan
-        buffered, half = self._buffered, self._half
-        words = []
-        if buffered.value:
-            words.append(half.value)
-            words_needed -= 1
-        raws = self._raw((words_needed + 1) >> 1).tolist() if words_needed > 0 else []
-        for x in raws:
-            words.append(x & _WORD)
-            words.append(x >> 32)
-        # The usual case, no rejection. A product whose low word is below its bound may be
-        # a rejection: then everything is decided again word by word (_choice_in_order).
-        k = 0
-        chosen: list[int] = []
-        for bound in floyd:
-            if bound == 1:
-                chosen.append(0)        # j = 0: no word drawn
-                continue
-            m = words[k] * bound
-            k += 1
-            if (m & _WORD) < bound:
-                return self._choice_in_order(words, raws, population, size)
-            v = m >> 32
-            chosen.append(bound - 1 if v in chosen else v)
-        for bound in shuffle:
-            if ((words[k] * bound) & _WORD) < bound:
-                return self._choice_in_order(words, raws, population, size)
-            k += 1
-        self._leave(words, k, raws[-1] if raws else None)
-        return chosen
+        buffered = self._buffered.value
+        straight = _CHOICES.get((population, size, buffered))
+        if straight is None:
+            straight = _CHOICES[(population, size, buffered)] = _straight_choice(population, size, buffered)
+        picks = straight(self._raw, self._buffered, self._half)
+        if picks is None:       # a word that may be a rejection: everything again, in order
+            picks = self._choice_in_order(*_SUSPECT, population, size)
+        return picks
 
-    def _choice_in_order(self, words: list[int], raws: list[int], population: int, size: int) -> list[int]:
-        """Floyd and the shuffle word by word, with Lemire's rejections (more words when needed)."""
+    def _choice_in_order(self, words: list[int], last_raw: int | None, population: int, size: int) -> list[int]:
+        """Floyd and the shuffle word by word, with Lemire's rejections (more words when needed).
+
+        ``words``: the 32-bit words drawn so far (the waiting half first, if there was
+        one), ``last_raw``: the last 64-bit output drawn (None: none).
+        """
         raw = self._raw
         k = 0
-        last_raw = raws[-1] if raws else None
 
         def bounded(j: int) -> int:
             nonlocal k, last_raw
@@ -199,18 +176,75 @@ class Draws(NumpyDraws):
             chosen.append(j if v in chosen else v)
         for i in range(size - 1, 0, -1):
             bounded(i)
-        self._leave(words, k, last_raw)
-        return chosen
-
-    def _leave(self, words: list[int], used: int, last_raw: int | None) -> None:
-        """Leave the unused high half of the last 64-bit output waiting, as next_uint32 does."""
-        if used < len(words):
+        if k < len(words):      # the high half of the last output waits, as after next_uint32
             self._buffered.value = 1
-            self._half.value = words[used]
+            self._half.value = words[k]
         else:
             self._buffered.value = 0
             if last_raw is not None:
                 self._half.value = last_raw >> 32
+        return chosen
+
+
+#: Straight-line choice functions by (population, size, a half waiting), see _straight_choice.
+_CHOICES: dict[tuple[int, int, int], object] = {}
+#: (words, last 64-bit output) handed from a straight-line choice to Draws._choice_in_order.
+_SUSPECT: list = [None, None]
+
+
+def _straight_choice(population: int, size: int, buffered: int):
+    """Return a function of (random_raw, has_uint32 view, uinteger view) making one choice's draws.
+
+    The loops of Floyd's algorithm and of the shuffle unrolled into straight-line code
+    (generated, as ``collections.namedtuple`` and ``dataclasses`` generate theirs), for
+    one (population, size) and whether a half word is waiting: one ``random_raw`` call for
+    all the words, Lemire's products, the picks. When a product's low word is below its
+    bound (a possible rejection; never for a power of two, whose threshold is 0), it puts
+    the words in ``_SUSPECT`` and returns None: ``Draws._choice_in_order`` decides again.
+    """
+    bounds = [j + 1 for j in range(population - size, population)] + [i + 1 for i in range(size - 1, 0, -1)]
+    drawn = [b for b in bounds if b > 1]            # j = 0 draws no word
+    raws = (len(drawn) - buffered + 1) // 2
+    words = (["half.value"] if buffered else []) + [
+        f"x{r} {'&' if h == 0 else '>>'} {'4294967295' if h == 0 else '32'}" for r in range(raws) for h in (0, 1)]
+    lines = ["def choice(raw, buffered, half):"]
+    if raws:
+        targets = ", ".join(f"x{r}" for r in range(raws))
+        lines.append(f"    {targets}, = raw({raws}).tolist()")
+    lines += [f"    w{k} = {expression}" for k, expression in enumerate(words)]
+    last = f"x{raws - 1}" if raws else "None"
+    suspect = (f"        _SUSPECT[0], _SUSPECT[1] = [{', '.join(f'w{k}' for k in range(len(words)))}], {last}\n"
+               f"        return None")
+    picks, k = [], 0
+    for n, bound in enumerate(bounds):
+        is_floyd = n < size
+        if bound == 1:
+            lines.append(f"    p{n} = 0")
+            picks.append(f"p{n}")
+            continue
+        if is_floyd:
+            lines.append(f"    m = w{k} * {bound}")
+            if bound & (bound - 1):
+                lines += [f"    if (m & 4294967295) < {bound}:", suspect]
+            if picks:
+                test = f"v == {picks[0]}" if len(picks) == 1 else f"v in ({', '.join(picks)})"
+                lines += ["    v = m >> 32", f"    p{n} = {bound - 1} if {test} else v"]
+            else:
+                lines.append(f"    p{n} = m >> 32")
+            picks.append(f"p{n}")
+        elif bound & (bound - 1):
+            lines += [f"    if ((w{k} * {bound}) & 4294967295) < {bound}:", suspect]
+        k += 1
+    if k < len(words):
+        lines += ["    buffered.value = 1", f"    half.value = w{k}"]
+    else:
+        lines.append("    buffered.value = 0")
+        if raws:
+            lines.append(f"    half.value = {last} >> 32")
+    lines.append(f"    return [{', '.join(picks)}]")
+    namespace = {"_SUSPECT": _SUSPECT}
+    exec("\n".join(lines), namespace)      # our own source, generated above
+    return namespace["choice"]
 
 
 def draws_for(rng: np.random.Generator) -> NumpyDraws:
@@ -218,13 +252,6 @@ def draws_for(rng: np.random.Generator) -> NumpyDraws:
     if type(rng.bit_generator) is np.random.PCG64 and _checked():
         return Draws(rng)
     return NumpyDraws(rng)
-
-
-def _choice_plan(population: int, size: int) -> tuple[int, tuple[int, ...], tuple[int, ...]]:
-    """(32-bit words drawn without rejections, Floyd's bounds j + 1, the shuffle's bounds i + 1)."""
-    floyd = tuple(j + 1 for j in range(population - size, population))
-    shuffle = tuple(i + 1 for i in range(size - 1, 0, -1))
-    return sum(1 for bound in floyd + shuffle if bound > 1), floyd, shuffle
 
 
 def _buffer_views(bit_generator: np.random.PCG64) -> tuple[ctypes.c_int, ctypes.c_uint32]:

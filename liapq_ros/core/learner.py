@@ -39,7 +39,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import ParameterError
-from .adaptive_play import (AdaptivePlay, OpponentHistory, break_ties_with, greedy,
+from .adaptive_play import (TIE_TOLERANCE, AdaptivePlay, OpponentHistory, break_ties_with, greedy,
                             uniform_distribution)
 from .draws import NumpyDraws, draws_for
 from .game import NUM_ACTIONS, GridGame
@@ -493,6 +493,7 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         self.solved_at: dict[int, int] = {}
         self.bellman_labeling = config.labeling == "bellman"
         self.bellman_tolerance = config.epsilon * (1.0 - game.discount)
+        self._epsilon, self._delta = config.epsilon, config.delta
         self._relaxation_rows = self.relaxation_q.tolist()                  # Q*_j(s_j, .) per cell
         self._unlearned_summaries: list[LabelingSummary | None] = [None] * game.num_cells
         self.invalidate_reachable()
@@ -541,19 +542,24 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
             utilities = record.utilities
             if utilities is None:
                 utilities = record.utilities = record.q.dot(record.history.distribution()).tolist()
-            best = greedy(utilities)
-            frequent = record.history.frequent(self.config.delta)     # Pi_hat(a_-j) >= delta
-            successors = tuple(nxt for nxt, others in record.transitions[best].items()
-                               if not frequent.isdisjoint(others))
+            threshold, best = max(utilities) - TIE_TOLERANCE, 0          # greedy(utilities), inlined
+            for a, u in enumerate(utilities):
+                if u >= threshold:
+                    best = a
+                    break
+            frequent = record.history.frequent(self._delta)     # Pi_hat(a_-j) >= delta
+            successors = tuple([nxt for nxt, others in record.transitions[best].items()
+                                if not frequent.isdisjoint(others)])
             cached = record.greedy_successors = (best, successors)
         return cached
 
     def _compute_summary(self, state: int, record: StateRecord | None) -> LabelingSummary:
-        utilities = self.utilities(state)
         if record is None:
+            utilities = self.utilities(state)
             best, successors = greedy(utilities), ()
         else:
             best, successors = self._greedy_successors(record)
+            utilities = record.utilities                # set by _greedy_successors
         pr = _ALL_NEW if record is None else record.new_successor_probability.tolist()
         relaxed = self._relaxation_rows[(state // self._cell_weight) % self._cells]
         # upper and lower as in action_bounds, term by term in the same order of operations
@@ -561,7 +567,7 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         upper_max = max([(1.0 - p) * u + p * r for p, u, r in zip(pr, utilities, relaxed)])
         p = pr[best]
         lower_best = (1.0 - p) * utilities[best] + p * self.lowest_utility
-        eps = self.config.epsilon
+        eps = self._epsilon
         converged = lower_best + eps / 2.0 >= upper_max - eps / 2.0
         return LabelingSummary(best, converged, successors)
 
@@ -600,10 +606,13 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         0.0) and ``(reward_sums + gamma * expected) / n(s, a)``: the same IEEE results.
         """
         value = self.state_value
+        values: dict[int, float] = {}          # V_j(s') of the successors seen so far
         expected: dict[tuple[int, int], float] = {}
         for own, successors in enumerate(record.transitions):
             for nxt, others in successors.items():
-                v = value(nxt)
+                v = values.get(nxt)
+                if v is None:
+                    v = values[nxt] = value(nxt)
                 for other, count in others.items():
                     key = (own, other)
                     expected[key] = expected.get(key, 0.0) + count * v

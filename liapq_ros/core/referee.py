@@ -133,6 +133,14 @@ class RunSummary:
         return out
 
 
+def _robot(report: TrialReport) -> int:
+    return report.robot
+
+
+#: TrialRecord.kind of each trial kind.
+_KIND_NAMES = {kind: kind.name.lower() for kind in TrialKind}
+
+
 def choose_start_state(reports: Sequence[TrialReport], start_state: int) -> int:
     """The next trial's start state from the learners' reports (rule in the module doc)."""
     best, best_key = start_state, None
@@ -182,20 +190,21 @@ class TrialReferee:
 
     def decide(self, reports: Sequence[TrialReport], elapsed: float) -> TrialDecision:
         """Record trial ``reports[0].trial`` and decide what comes next."""
-        reports = sorted(reports, key=lambda r: r.robot)
+        reports = sorted(reports, key=_robot)
         trial = reports[0].trial
-        if len(reports) != self.game.num_robots or any(r.trial != trial for r in reports):
+        if len(reports) != self.game.num_robots or [r.trial for r in reports].count(trial) != len(reports):
             raise ValueError(f"need one report per robot for trial {trial}, got {reports}")
         verification = self.verifying
-        self.iterations = max(r.iterations for r in reports)
-        self.flush_records()
+        self.iterations = max([r.iterations for r in reports])
+        if self.record_sink is not None:
+            self.flush_records()
+        start_state_solved = tuple([r.start_state_solved for r in reports])
         self.records.append(TrialRecord(
-            trial=trial, start_state=self.next_start, length=max(r.steps for r in reports),
-            iterations=self.iterations, solved_states=tuple(r.solved_states for r in reports),
-            start_state_solved=tuple(r.start_state_solved for r in reports),
-            kind=self.commanded_kind.name.lower()))
+            trial, self.next_start, max([r.steps for r in reports]), self.iterations,
+            tuple([r.solved_states for r in reports]), start_state_solved, math.nan,
+            _KIND_NAMES[self.commanded_kind]))
         self.trials_recorded += 1
-        all_solved = all(r.start_state_solved for r in reports)
+        all_solved = all(start_state_solved)
         if verification:
             self.verification_trials += 1
             if all_solved:      # the team reached the terminal state
@@ -224,7 +233,7 @@ class TrialReferee:
 
     def halt_reason(self, reports: Sequence[TrialReport], trial: int, elapsed: float) -> str | None:
         budget = self.budget
-        if all(r.start_state_solved for r in reports) and self.verified_in_a_row >= self.verification_required:
+        if all([r.start_state_solved for r in reports]) and self.verified_in_a_row >= self.verification_required:
             return HALT_SOLVED
         if budget.max_trials and trial >= budget.max_trials:
             return HALT_MAX_TRIALS

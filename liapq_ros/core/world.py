@@ -13,6 +13,10 @@ from .protocol import (NO_ACTION, VERIFICATION_LOOP_VISITS, ActionReply, StepObs
                        TrialOutcome)
 
 
+#: The world remembers the outcomes of this many (state, joint action, successes) (~150 bytes each).
+OUTCOME_MEMORY = 1 << 16
+
+
 class WorldSimulation:
     """
     Runs trials of the game: a start state, then one sampled step per set of replies.
@@ -50,6 +54,9 @@ class WorldSimulation:
         self._discount_power = 1.0
         self._verifies = False
         self._counts_collisions = game.collision_reward != game.step_reward
+        # (state, joint action, each robot's success) -> (next state, rewards, a collision, team reward):
+        # the game's outcome, computed once (at most OUTCOME_MEMORY of them).
+        self._outcomes: dict[tuple, tuple[int, tuple[float, ...], bool, float]] = {}
 
     def begin_deployment(self, seed: int) -> None:
         """Draw from the deployment stream ``[seed, 4]`` from now on (``core.deployment``)."""
@@ -89,19 +96,29 @@ class WorldSimulation:
                                        False, True, kind)
         actions = [reply.action for reply in replies]
         state = self.state
+        joint_action, base = 0, 1                   # game.encode_action(actions), inlined
+        for a in actions:
+            joint_action += int(a) * base
+            base *= NUM_ACTIONS
         if state == self._terminal:                 # game.sample_step(state, actions, self.rng), inlined
             next_state, rewards = state, (0.0,) * game.num_robots
+            collided, team_reward = False, 0.0
         else:
             draws = self._draws
             if draws.rng is not self.rng:
                 draws = self._draws = draws_for(self.rng)
             p = game.success_probability
             # The same comparisons as ``rng.random(n) < p``, as Python bools.
-            next_state, rewards = game.outcome(state, actions, [d < p for d in draws.randoms(len(actions))])
-        joint_action, base = 0, 1                   # game.encode_action(actions), inlined
-        for a in actions:
-            joint_action += int(a) * base
-            base *= NUM_ACTIONS
+            successes = [d < p for d in draws.randoms(len(actions))]
+            key = (state, joint_action, *successes)
+            known = self._outcomes.get(key)
+            if known is None:
+                next_state, rewards = game.outcome(state, actions, successes)
+                known = (next_state, rewards, self._counts_collisions and game.collision_reward in rewards,
+                         sum(rewards) / len(rewards))
+                if len(self._outcomes) < OUTCOME_MEMORY:
+                    self._outcomes[key] = known
+            next_state, rewards, collided, team_reward = known
         terminal = next_state == self._terminal
         trial_over = terminal or self.step >= self.max_trial_steps
         if self._verifies and not trial_over:
@@ -115,9 +132,9 @@ class WorldSimulation:
         self._played += 1
         if not kind:
             self.iterations += 1
-        if self._counts_collisions and game.collision_reward in rewards:
+        if collided:
             self._collisions += 1
-        self._return += self._discount_power * (sum(rewards) / len(rewards))
+        self._return += self._discount_power * team_reward
         self._discount_power *= game.discount
         if trial_over:
             self._finish(terminal)
