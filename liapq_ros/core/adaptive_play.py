@@ -56,12 +56,13 @@ class OpponentHistory:
     distribution is cached until the next :meth:`record`; do not modify it.
     """
 
-    __slots__ = ("window", "counts", "_distribution")
+    __slots__ = ("window", "counts", "_distribution", "_frequent")
 
     def __init__(self, memory: int, num_other_actions: int):
         self.window: deque[int] = deque(maxlen=memory)
         self.counts: list[int] = [0] * num_other_actions
         self._distribution: np.ndarray | None = None
+        self._frequent: tuple[float, frozenset[int]] | None = None     # (threshold, frequent(threshold))
 
     def __len__(self) -> int:
         return len(self.window)
@@ -72,7 +73,7 @@ class OpponentHistory:
             counts[window[0]] -= 1
         window.append(other_action)
         counts[other_action] += 1
-        self._distribution = None
+        self._distribution = self._frequent = None
 
     def distribution(self) -> np.ndarray:
         """Empirical distribution of the whole window (uniform when empty)."""
@@ -95,6 +96,9 @@ class OpponentHistory:
 
     def frequent(self, threshold: float) -> frozenset[int]:
         """Return the a_-j whose probability in :meth:`distribution` is >= ``threshold``."""
+        cached = self._frequent
+        if cached is not None and cached[0] == threshold:
+            return cached[1]
         total = len(self.window)
         if total == 0:
             total, counts = len(self.counts), (1,) * len(self.counts)     # uniform: 1 / K each
@@ -106,6 +110,7 @@ class OpponentHistory:
             frequent = frozenset(a for a, c in enumerate(counts) if c / total >= threshold)
             if len(_FREQUENT) < DISTRIBUTION_CACHE_SIZE:
                 _FREQUENT[key] = frequent
+        self._frequent = (threshold, frequent)
         return frequent
 
 
@@ -123,8 +128,9 @@ class AdaptivePlay:
         self.sample_size = sample_size
         self.exploration = exploration
         self.num_actions = num_actions
-        # The empirical distributions of samples, by their counts (few distinct ones).
-        self._sample_distributions: dict[tuple[int, ...], np.ndarray] = {}
+        # The empirical distributions of samples by their counts (few distinct ones), per
+        # number of the others' joint actions.
+        self._sample_codings: dict[int, _SampleCoding] = {}
         self._draws: NumpyDraws | None = None       # draws_for(the generator of the last sample)
 
     def samples(self, history: OpponentHistory | None) -> bool:
@@ -156,17 +162,16 @@ class AdaptivePlay:
     def sample_with(self, history: OpponentHistory, num_other_actions: int, draws: NumpyDraws) -> np.ndarray:
         """Return :meth:`draw_sample` with the draws of ``draws`` (``liapq_ros.core.draws``)."""
         sample_size, window = self.sample_size, history.window
-        counts = [0] * num_other_actions
+        coding = self._sample_codings.get(num_other_actions)
+        if coding is None:
+            coding = self._sample_codings[num_other_actions] = _SampleCoding(num_other_actions, sample_size)
+        # The sample's counts as one integer: sum over the picks of 2^(bits * a_-j).
+        increments, key = coding.increments, 0
         for i in draws.choice_picks(len(window), sample_size):
-            counts[window[i]] += 1
-        key = tuple(counts)
-        distribution = self._sample_distributions.get(key)
+            key += increments[window[i]]
+        distribution = coding.distributions.get(key)
         if distribution is None:
-            # The same floats as np.bincount(...) / sample_size.
-            distribution = np.array([c / sample_size for c in counts])
-            if len(self._sample_distributions) < DISTRIBUTION_CACHE_SIZE:
-                distribution.flags.writeable = False
-                self._sample_distributions[key] = distribution
+            distribution = coding.distribution(key)
         return distribution
 
     def select(self, q: np.ndarray, history: OpponentHistory | None, rng: np.random.Generator) -> int:
@@ -181,6 +186,33 @@ class AdaptivePlay:
             return int(rng.integers(self.num_actions))
         utilities = q @ self.sampled_distribution(history, q.shape[1], rng)
         return break_ties(utilities.tolist(), rng)
+
+
+class _SampleCoding:
+    """A sample's counts of the others' joint actions coded as one integer, and their distributions.
+
+    Count c_a of a_-j = a in bits [bits * a, bits * (a + 1)) of the code, bits enough for
+    ``sample_size``: the code of a sample is the sum of ``increments[a]`` over its entries.
+    """
+
+    __slots__ = ("bits", "sample_size", "increments", "distributions")
+
+    def __init__(self, num_other_actions: int, sample_size: int):
+        self.bits = sample_size.bit_length()
+        self.sample_size = sample_size
+        self.increments = [1 << (self.bits * a) for a in range(num_other_actions)]
+        self.distributions: dict[int, np.ndarray] = {}      # by code, read-only arrays
+
+    def distribution(self, code: int) -> np.ndarray:
+        """Return the empirical distribution of the sample with this code (cached)."""
+        mask, bits, sample_size = (1 << self.bits) - 1, self.bits, self.sample_size
+        counts = [(code >> (bits * a)) & mask for a in range(len(self.increments))]
+        # The same floats as np.bincount(...) / sample_size.
+        distribution = np.array([c / sample_size for c in counts])
+        if len(self.distributions) < DISTRIBUTION_CACHE_SIZE:
+            distribution.flags.writeable = False
+            self.distributions[code] = distribution
+        return distribution
 
 
 #: Utilities within this distance of the maximum count as tied.

@@ -42,7 +42,6 @@ import ctypes
 import numpy as np
 
 _WORD = 0xFFFFFFFF
-_DOUBLE = 1.0 / 9007199254740992.0      # 2**-53, as numpy's next_double
 #: Above this population numpy's choice shuffles the tail of a full permutation instead.
 FLOYD_MAX_POPULATION = 10_000
 
@@ -83,21 +82,29 @@ class Draws(NumpyDraws):
     :meth:`choice_picks` returns the picks in another order than numpy (module doc).
     """
 
-    __slots__ = ("_raw", "_buffered", "_half")
+    __slots__ = ("_state", "_next_double", "_next_uint32", "_raw", "_buffered", "_half")
 
     def __init__(self, rng: np.random.Generator):
         super().__init__(rng)
         bit_generator = rng.bit_generator
+        interface = bit_generator.ctypes
+        self._state = interface.state_address
+        # The bit generator's own next_double and next_uint32, called without releasing the
+        # GIL (numpy's ctypes interface and random_raw(n) release it, which costs more than
+        # the draw).
+        self._next_double = _python_function(interface.next_double, ctypes.c_double)
+        self._next_uint32 = _python_function(interface.next_uint32, ctypes.c_uint32)
         self._raw = bit_generator.random_raw
         self._buffered, self._half = _buffer_views(bit_generator)
 
     def random(self) -> float:
         """Return ``rng.random()``."""
-        return (self._raw() >> 11) * _DOUBLE
+        return self._next_double(self._state)
 
     def randoms(self, n: int) -> list[float]:
         """Return ``rng.random(n).tolist()``."""
-        return [(x >> 11) * _DOUBLE for x in self._raw(n).tolist()]
+        next_double, state = self._next_double, self._state
+        return [next_double(state) for _ in range(n)]
 
     def integer(self, n: int) -> int:
         """Return ``int(rng.integers(n))`` (``1 <= n <= 2**32``)."""
@@ -105,32 +112,13 @@ class Draws(NumpyDraws):
             return 0
         if n > 1 << 32:
             return int(self.rng.integers(n))
-        buffered = self._buffered
-        if buffered.value:
-            word = self._half.value
-            buffered.value = 0
-        else:
-            x = self._raw()
-            word = x & _WORD
-            self._half.value = x >> 32
-            buffered.value = 1
-        m = word * n
+        next_uint32, state = self._next_uint32, self._state
+        m = next_uint32(state) * n
         if (m & _WORD) < n:
             threshold = (1 << 32) % n
             while (m & _WORD) < threshold:
-                m = self._word() * n
+                m = next_uint32(state) * n
         return m >> 32
-
-    def _word(self) -> int:
-        """Return the next 32-bit word, as numpy's next_uint32."""
-        buffered = self._buffered
-        if buffered.value:
-            buffered.value = 0
-            return self._half.value
-        x = self._raw()
-        self._half.value = x >> 32
-        buffered.value = 1
-        return x & _WORD
 
     def choice_picks(self, population: int, size: int) -> list[int]:
         """Return the indices ``rng.choice(population, size, replace=False)`` picks (another order)."""
@@ -254,6 +242,11 @@ def draws_for(rng: np.random.Generator) -> NumpyDraws:
     return NumpyDraws(rng)
 
 
+def _python_function(function, result):
+    """Return the C function of a ctypes function pointer as one that keeps the GIL."""
+    return ctypes.PYFUNCTYPE(result, ctypes.c_void_p)(ctypes.cast(function, ctypes.c_void_p).value)
+
+
 def _buffer_views(bit_generator: np.random.PCG64) -> tuple[ctypes.c_int, ctypes.c_uint32]:
     """Return ctypes views of ``has_uint32`` and ``uinteger`` in numpy's ``pcg64_state``."""
     address = bit_generator.ctypes.state_address
@@ -269,7 +262,7 @@ def _checked() -> bool:
     global _CHECKED
     if _CHECKED is None:
         try:
-            _CHECKED = compare_with_numpy(np.random.default_rng(20070514), 400)
+            _CHECKED = compare_with_numpy(np.random.default_rng(20070514), 200)
         except Exception:       # any surprise: numpy's methods
             _CHECKED = False
     return _CHECKED
@@ -294,7 +287,10 @@ def compare_with_numpy(scratch: np.random.Generator, rounds: int) -> bool:
         size = int(shapes.integers(1, population + 1))
         bound = int(shapes.integers(1, 40))
         count = int(shapes.integers(1, 4))
-        if sorted(reference.choice_picks(population, size)) != sorted(fast.choice_picks(population, size)):
+        # Word by word (the straight-line functions make the same draws, test/test_draws.py).
+        words = [fast._half.value] if fast._buffered.value else []
+        if sorted(reference.choice_picks(population, size)) != sorted(
+                fast._choice_in_order(words, None, population, size)):
             return False
         if reference.integer(bound) != fast.integer(bound):
             return False

@@ -238,7 +238,12 @@ class AdaptivePlayQLearner:
         else:
             sample = self.strategy.sample_with(record.history, self.num_other_actions, draws)
             utilities = record.q.dot(sample).tolist()
-        return break_ties_with(utilities, draws)
+        best_value = max(utilities)                    # break_ties_with(utilities, draws), inlined
+        threshold = best_value - TIE_TOLERANCE
+        if sorted(utilities)[-2] < threshold:          # the unique maximum (NUM_ACTIONS > 1)
+            return utilities.index(best_value)
+        best = [a for a, u in enumerate(utilities) if u >= threshold]
+        return best[draws.integer(len(best))]
 
     def observe(self, state: int, joint_action: int, reward: float, next_state: int,
                 record_history: bool = True) -> None:
@@ -261,7 +266,7 @@ class AdaptivePlayQLearner:
                 counts[window[0]] -= 1
             window.append(others)
             counts[others] += 1
-            history._distribution = None
+            history._distribution = history._frequent = None
         record.utilities = None          # the window changed (s' may be s)
         if next_state == self._terminal:
             target = reward
@@ -605,25 +610,36 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         ``expected[a] += n(s, a, s') V_j(s')`` (over the transitions in their order, from
         0.0) and ``(reward_sums + gamma * expected) / n(s, a)``: the same IEEE results.
         """
-        value = self.state_value
-        values: dict[int, float] = {}          # V_j(s') of the successors seen so far
-        expected: dict[tuple[int, int], float] = {}
+        records, terminal, width = self.records, self._terminal, self.num_other_actions
+        values: dict[int, float] = {}          # V_j(s') of the successors met so far
+        expected: dict[int, float] = {}        # by flat index a_j * width + a_-j
         for own, successors in enumerate(record.transitions):
+            row = own * width
             for nxt, others in successors.items():
                 v = values.get(nxt)
-                if v is None:
-                    v = values[nxt] = value(nxt)
+                if v is None:                  # self.state_value(nxt), inlined
+                    if nxt == terminal:
+                        v = 0.0
+                    else:
+                        next_record = records.get(nxt)
+                        if next_record is None:
+                            v = max(self._unlearned_utilities[(nxt // self._cell_weight) % self._cells])
+                        else:
+                            utilities = next_record.utilities
+                            if utilities is None:
+                                utilities = next_record.utilities = \
+                                    next_record.q.dot(next_record.history.distribution()).tolist()
+                            v = max(utilities)
+                    values[nxt] = v
                 for other, count in others.items():
-                    key = (own, other)
+                    key = row + other
                     expected[key] = expected.get(key, 0.0) + count * v
         gamma = self._discount
-        reward_sums = record.reward_sums
+        reward_sums, updates = record.reward_sums, record.updates
         backups = []
-        for own, row in enumerate(record.updates.tolist()):
-            for other, count in enumerate(row):
-                if count:
-                    backups.append((own, other, (reward_sums.item(own, other)
-                                                 + gamma * expected.get((own, other), 0.0)) / count))
+        for i in np.flatnonzero(updates).tolist():        # n(s, a) > 0, row by row
+            own, other = divmod(i, width)
+            backups.append((own, other, (reward_sums.item(i) + gamma * expected.get(i, 0.0)) / updates.item(i)))
         return backups
 
     def bellman_error(self, state: int) -> float:
@@ -655,9 +671,9 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         Computed without deciding Converged(s) (the searches over Tr need only this); an
         instance whose ``summary`` is replaced (tests) is followed.
         """
+        record = self.records.get(state)
         if "summary" in self.__dict__:
             return self.summary(state).successors
-        record = self.records.get(state)
         if record is None:
             return ()
         cached = record.greedy_successors
