@@ -41,6 +41,8 @@ _UNIFORM: dict[int, np.ndarray] = {}
 _DISTRIBUTIONS: dict[tuple[int, ...], np.ndarray] = {}
 #: The frequent joint actions of the others by (threshold, counts), see OpponentHistory.frequent.
 _FREQUENT: dict[tuple[float, tuple[int, ...]], frozenset[int]] = {}
+#: OpponentHistory.frequent_count by (threshold, window length).
+_LEAST_FREQUENT: dict[tuple[float, int], int] = {}
 
 #: At most this many entries are kept in each cache by counts. Windows of up to 10 entries
 #: over the K = 4 joint actions of one other robot have 1,000 possible counts and samples of
@@ -56,13 +58,12 @@ class OpponentHistory:
     distribution is cached until the next :meth:`record`; do not modify it.
     """
 
-    __slots__ = ("window", "counts", "_distribution", "_frequent")
+    __slots__ = ("window", "counts", "_distribution")
 
     def __init__(self, memory: int, num_other_actions: int):
         self.window: deque[int] = deque(maxlen=memory)
         self.counts: list[int] = [0] * num_other_actions
         self._distribution: np.ndarray | None = None
-        self._frequent: tuple[float, frozenset[int]] | None = None     # (threshold, frequent(threshold))
 
     def __len__(self) -> int:
         return len(self.window)
@@ -73,7 +74,7 @@ class OpponentHistory:
             counts[window[0]] -= 1
         window.append(other_action)
         counts[other_action] += 1
-        self._distribution = self._frequent = None
+        self._distribution = None
 
     def distribution(self) -> np.ndarray:
         """Empirical distribution of the whole window (uniform when empty)."""
@@ -96,9 +97,6 @@ class OpponentHistory:
 
     def frequent(self, threshold: float) -> frozenset[int]:
         """Return the a_-j whose probability in :meth:`distribution` is >= ``threshold``."""
-        cached = self._frequent
-        if cached is not None and cached[0] == threshold:
-            return cached[1]
         total = len(self.window)
         if total == 0:
             total, counts = len(self.counts), (1,) * len(self.counts)     # uniform: 1 / K each
@@ -110,8 +108,23 @@ class OpponentHistory:
             frequent = frozenset(a for a, c in enumerate(counts) if c / total >= threshold)
             if len(_FREQUENT) < DISTRIBUTION_CACHE_SIZE:
                 _FREQUENT[key] = frequent
-        self._frequent = (threshold, frequent)
         return frequent
+
+    def frequent_count(self, threshold: float) -> int:
+        """Return the least count c of an a_-j in :meth:`frequent` (``counts[a] >= c``).
+
+        c / total >= threshold is monotone in c (IEEE division is), so the frequent a_-j
+        are those with counts[a] >= c, c the least count that passes; an empty window's
+        distribution is uniform: all or none.
+        """
+        total = len(self.window)
+        if total == 0:
+            return 0 if 1 / len(self.counts) >= threshold else 1
+        least = _LEAST_FREQUENT.get((threshold, total))
+        if least is None:
+            least = _LEAST_FREQUENT[(threshold, total)] = next(
+                (c for c in range(total + 1) if c / total >= threshold), total + 1)
+        return least
 
 
 class AdaptivePlay:

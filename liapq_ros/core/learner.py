@@ -266,7 +266,7 @@ class AdaptivePlayQLearner:
                 counts[window[0]] -= 1
             window.append(others)
             counts[others] += 1
-            history._distribution = history._frequent = None
+            history._distribution = None
         record.utilities = None          # the window changed (s' may be s)
         if next_state == self._terminal:
             target = reward
@@ -552,10 +552,17 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
                 if u >= threshold:
                     best = a
                     break
-            frequent = record.history.frequent(self._delta)     # Pi_hat(a_-j) >= delta
-            successors = tuple([nxt for nxt, others in record.transitions[best].items()
-                                if not frequent.isdisjoint(others)])
-            cached = record.greedy_successors = (best, successors)
+            # Tr: some a_-j seen after (s, BR_j, s') is frequent, Pi_hat(a_-j) >= delta, i.e. not
+            # record.history.frequent(delta).isdisjoint(others), by the counts.
+            history = record.history
+            counts, least = history.counts, history.frequent_count(self._delta)
+            successors = []
+            for nxt, others in record.transitions[best].items():
+                for other in others:
+                    if counts[other] >= least:
+                        successors.append(nxt)
+                        break
+            cached = record.greedy_successors = (best, tuple(successors))
         return cached
 
     def _compute_summary(self, state: int, record: StateRecord | None) -> LabelingSummary:
@@ -849,11 +856,13 @@ class ReachableStates:
     def least_updated(self) -> tuple[int, int]:
         """(state, updates) of the least-updated expanded state, ties to the lowest index."""
         self.update()
-        expanded, heap, updates = self.expanded, self.heap, self._updates
+        expanded, heap, records = self.expanded, self.heap, self.learner.records
         while heap:
             count, state = heap[0]
-            if state in expanded and updates(state) == count:
-                return state, count
+            if state in expanded:
+                record = records.get(state)                     # self._updates(state), inlined
+                if (0 if record is None else record.total_updates) == count:
+                    return state, count
             heapq.heappop(heap)
         return NO_STATE, 0      # not reached: s0 is expanded while it is unsolved
 
@@ -893,15 +902,23 @@ class ReachableStates:
         if len(solved) != self.solved_size:
             changes.extend((s, expanded[s], ()) for s in solved.intersection(expanded))
             self.solved_size = len(solved)
+        greedy_successors, push = learner._greedy_successors, heapq.heappush
         for state in self.changed_states:
             old = expanded.get(state)
             if old is None:
                 continue        # not reached (or a leaf): its edges are not followed
             record = records.get(state)
-            heapq.heappush(heap, (0 if record is None else record.total_updates, state))
-            if state in solved:
-                continue        # in ``changes`` already
-            new = learner.tr_successors(state)
+            if record is None:
+                push(heap, (0, state))
+                if state in solved:
+                    continue
+                new = ()
+            else:
+                push(heap, (record.total_updates, state))
+                if state in solved:
+                    continue    # in ``changes`` already
+                cached = record.greedy_successors      # learner.tr_successors(state), inlined
+                new = (cached if cached is not None else greedy_successors(record))[1]
             if new != old:
                 changes.append((state, old, new))
         self.changed_states.clear()

@@ -83,12 +83,22 @@ class TrialRecord:
                 "" if math.isnan(self.v_pi_start) else repr(self.v_pi_start), self.kind]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class TrialDecision:
+    """What comes after a trial: a halt, or the next trial's number, start state and kind."""
+
     halt_reason: str | None
     next_trial: int
     start_state: int
     kind: int = TrialKind.LEARN
+
+    def __init__(self, halt_reason: str | None, next_trial: int, start_state: int, kind: int = TrialKind.LEARN):
+        # One per trial: filled directly, as the protocol messages are (protocol.py).
+        fields = self.__dict__
+        fields["halt_reason"] = halt_reason
+        fields["next_trial"] = next_trial
+        fields["start_state"] = start_state
+        fields["kind"] = kind
 
 
 @dataclass

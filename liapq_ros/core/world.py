@@ -53,6 +53,7 @@ class WorldSimulation:
         self._return = 0.0
         self._discount_power = 1.0
         self._verifies = False
+        self._zeros = (0.0,) * game.num_robots
         self._counts_collisions = game.collision_reward != game.step_reward
         # (state, joint action, each robot's success) -> (next state, rewards, a collision, team reward):
         # the game's outcome, computed once (at most OUTCOME_MEMORY of them).
@@ -64,15 +65,15 @@ class WorldSimulation:
 
     def start_trial(self, trial: int, start_state: int, kind: int = TrialKind.LEARN) -> StepObservation:
         """Reset to ``start_state`` for ``trial`` of ``kind``: step 0, no transition."""
-        self.trial, self.step, self.state, self.kind = trial, 0, start_state, TrialKind(kind)
-        self._verifies = self.kind.verifies
+        kind = kind if type(kind) is TrialKind else TrialKind(kind)
+        self.trial, self.step, self.state, self.kind = trial, 0, start_state, kind
+        self._verifies = kind.verifies
         self._visits = {start_state: 1}
         self._played, self._collisions, self._return, self._discount_power = 0, 0, 0.0, 1.0
-        terminal = self.game.is_terminal(start_state)
+        terminal = start_state == self._terminal
         self.trial_over = terminal
-        zeros = (0.0,) * self.game.num_robots
-        observation = StepObservation(trial, 0, start_state, NO_ACTION, zeros, start_state, terminal, terminal,
-                                      self.kind)
+        observation = StepObservation(trial, 0, start_state, NO_ACTION, self._zeros, start_state, terminal, terminal,
+                                      kind)
         if terminal:
             self._finish(terminal=True)
         return observation
