@@ -111,7 +111,8 @@ class OpponentHistory:
         return frequent
 
     def frequent_count(self, threshold: float) -> int:
-        """Return the least count c of an a_-j in :meth:`frequent` (``counts[a] >= c``).
+        """
+        Return the least count c of an a_-j in :meth:`frequent` (``counts[a] >= c``).
 
         c / total >= threshold is monotone in c (IEEE division is), so the frequent a_-j
         are those with counts[a] >= c, c the least count that passes; an empty window's
@@ -202,7 +203,8 @@ class AdaptivePlay:
 
 
 class _SampleCoding:
-    """A sample's counts of the others' joint actions coded as one integer, and their distributions.
+    """
+    A sample's counts of the others' joint actions coded as one integer, and their distributions.
 
     Count c_a of a_-j = a in bits [bits * a, bits * (a + 1)) of the code, bits enough for
     ``sample_size``: the code of a sample is the sum of ``increments[a]`` over its entries.

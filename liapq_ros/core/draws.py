@@ -60,7 +60,7 @@ class NumpyDraws:
         return draws_for, (self.rng,)
 
     def random(self) -> float:
-        """Return ``rng.random()``."""
+        """Return the next uniform on [0, 1), as numpy's ``Generator.random`` draws it."""
         return self.rng.random()
 
     def randoms(self, n: int) -> list[float]:
@@ -77,7 +77,8 @@ class NumpyDraws:
 
 
 class Draws(NumpyDraws):
-    """The same draws as :class:`NumpyDraws` from a PCG64 generator, without numpy's call overhead.
+    """
+    The same draws as :class:`NumpyDraws` from a PCG64 generator, without numpy's call overhead.
 
     :meth:`choice_picks` returns the picks in another order than numpy (module doc).
     """
@@ -98,7 +99,7 @@ class Draws(NumpyDraws):
         self._buffered, self._half = _buffer_views(bit_generator)
 
     def random(self) -> float:
-        """Return ``rng.random()``."""
+        """Return the next uniform on [0, 1), as numpy's ``Generator.random`` draws it."""
         return self._next_double(self._state)
 
     def randoms(self, n: int) -> list[float]:
@@ -134,7 +135,8 @@ class Draws(NumpyDraws):
         return picks
 
     def _choice_in_order(self, words: list[int], last_raw: int | None, population: int, size: int) -> list[int]:
-        """Floyd and the shuffle word by word, with Lemire's rejections (more words when needed).
+        """
+        Floyd and the shuffle word by word, with Lemire's rejections (more words when needed).
 
         ``words``: the 32-bit words drawn so far (the waiting half first, if there was
         one), ``last_raw``: the last 64-bit output drawn (None: none).
@@ -181,7 +183,8 @@ _SUSPECT: list = [None, None]
 
 
 def _straight_choice(population: int, size: int, buffered: int):
-    """Return a function of (random_raw, has_uint32 view, uinteger view) making one choice's draws.
+    """
+    Return a function of (random_raw, has_uint32 view, uinteger view) making one choice's draws.
 
     The loops of Floyd's algorithm and of the shuffle unrolled into straight-line code
     (generated, as ``collections.namedtuple`` and ``dataclasses`` generate theirs), for
@@ -269,7 +272,8 @@ def _checked() -> bool:
 
 
 def compare_with_numpy(scratch: np.random.Generator, rounds: int) -> bool:
-    """Return whether :class:`Draws` on a copy of ``scratch`` makes numpy's draws for ``rounds`` rounds.
+    """
+    Return whether :class:`Draws` on a copy of ``scratch`` makes numpy's draws for ``rounds`` rounds.
 
     Each round makes every kind of draw, with sizes from a separate generator; the values
     and the generators' states (the waiting half included) must stay equal.

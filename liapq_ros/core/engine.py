@@ -1,4 +1,5 @@
-"""The in-process engine: the world, n learners and the referee in one Python process.
+"""
+The in-process engine: the world, n learners and the referee in one Python process.
 
 It runs exactly the lock-step protocol of the ROS graph (``protocol.py``), with the same
 objects, so the same seeds give the same learning run in both modes.
@@ -16,14 +17,13 @@ from .game import GridGame
 from .learner import AdaptivePlayQLearner, LearnerConfig, make_learner
 from .protocol import TrialReport
 from .referee import HALT_INTERRUPTED, Budget, RunSummary, TrialDecision, TrialReferee
-
 from .schema import SPECS
+from .world import WorldSimulation
 
 #: Verification trials the stopping rule asks for by default (``referee`` module doc).
 DEFAULT_VERIFICATION_TRIALS = SPECS["verification_trials"].default
 #: Deployment episodes after training, by default (``deployment`` module doc).
 DEFAULT_DEPLOYMENT_EPISODES = SPECS["deployment_episodes"].default
-from .world import WorldSimulation
 
 
 @dataclass(frozen=True)

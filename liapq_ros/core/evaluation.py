@@ -1,4 +1,5 @@
-"""Exact evaluation on the joint model (SPEC section 5).
+"""
+Exact evaluation on the joint model (SPEC section 5).
 
 * :func:`solve_team_optimum`: value iteration on the joint model for V*(s0), the value of
   the team-optimal joint policy, and the expected number of joint steps it takes.
@@ -75,7 +76,8 @@ def solve_team_optimum(game: GridGame, tolerance: float = 1e-12, max_iterations:
 
 def evaluate_joint_policy(game: GridGame, policy: Callable[[int], int], start: int | None = None,
                           tolerance: float = 1e-12, max_iterations: int = 1_000_000) -> PolicyEvaluation:
-    """Evaluate a deterministic joint policy (joint state -> joint action index) exactly.
+    """
+    Evaluate a deterministic joint policy (joint state -> joint action index) exactly.
 
     The states reachable from ``start`` are found by search over the exact transitions;
     then V^pi, the probability of reaching the terminal state and the expected number of
@@ -124,7 +126,8 @@ DIRECT_SOLVE_STATES = 4_096
 def evaluate_markov_chain(nxt: np.ndarray, prob: np.ndarray, reward: np.ndarray, gamma: float,
                           terminal_index: int | None, tolerance: float = 1e-12,
                           max_iterations: int = 1_000_000) -> PolicyEvaluation:
-    """V, reach probability and expected steps from state 0 of a Markov chain.
+    """
+    V, reach probability and expected steps from state 0 of a Markov chain.
 
     ``nxt[i, w]`` and ``prob[i, w]`` are the successors of state i and their probabilities
     (padding entries have probability 0), ``reward[i]`` the expected reward in state i,
@@ -172,7 +175,8 @@ def evaluate_markov_chain(nxt: np.ndarray, prob: np.ndarray, reward: np.ndarray,
 
 
 def _solve_reach_and_arrivals(nxt: np.ndarray, prob: np.ndarray, terminal: int) -> tuple[np.ndarray, np.ndarray]:
-    """Reach probability and E[T 1{reach}] of every state by direct linear solves.
+    """
+    Reach probability and E[T 1{reach}] of every state by direct linear solves.
 
     Only the states that can reach the terminal state enter the systems: on them the
     chain restricted away from the terminal state is transient, so I - P is invertible.
@@ -209,8 +213,11 @@ def _solve_reach_and_arrivals(nxt: np.ndarray, prob: np.ndarray, terminal: int) 
 
 def _fixed_point(update, size: int, tolerance: float, max_iterations: int,
                  start_value: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
-    """Iterate ``update`` from ``start_value`` (zeros) until a sweep changes less than
-    ``tolerance``; the last iterate and whether it converged."""
+    """
+    Iterate ``update`` from ``start_value`` (zeros) until a sweep changes less than ``tolerance``.
+
+    Return the last iterate and whether it converged.
+    """
     x = np.zeros(size) if start_value is None else start_value
     for _ in range(max_iterations):
         new_x = update(x)

@@ -1,4 +1,5 @@
-"""The learners: APQ, IAPQ (SPEC section 3) and LIAPQ (SPEC section 4).
+"""
+The learners: APQ, IAPQ (SPEC section 3) and LIAPQ (SPEC section 4).
 
 A learner is robot j's decision maker. It sees only what the world publishes (joint
 state, joint action, rewards, next joint state), keeps its tables for the joint states it
@@ -69,7 +70,8 @@ class LearnerConfig:
     labeling: str = "bellman"         # LIAPQ's Converged(s): bellman | paper (LABELINGS)
 
     def validate(self, num_robots: int) -> None:
-        """Refuse a value the parameter schema does not allow (``liapq_ros.core.schema``).
+        """
+        Refuse a value the parameter schema does not allow (``liapq_ros.core.schema``).
 
         Every field but ``robot_index`` is checked against its parameter's type and range
         in the schema, so the two cannot differ; ``robot_index`` must name one of the
@@ -125,7 +127,8 @@ class LearnerStatistics:
 
 
 class AdaptivePlayQLearner:
-    """APQ / IAPQ for robot ``config.robot_index``: joint-action Q-learning with adaptive play.
+    """
+    APQ / IAPQ for robot ``config.robot_index``: joint-action Q-learning with adaptive play.
 
     IAPQ initializes Q_j(s, a_j, a_-j) with Q*_j(s_j, a_j) of the single-agent relaxation
     (eq. 3); APQ with 0. The update after (s, a, r_j, s') is
@@ -216,7 +219,8 @@ class AdaptivePlayQLearner:
     # Acting and learning
     # ----------------------------------------------------------------------------------
     def act(self, state: int) -> int:
-        """Adaptive play in ``state``: sampled best response with exploration.
+        """
+        Adaptive play in ``state``: sampled best response with exploration.
 
         The same draws and the same action as ``self.strategy.select(q, H_j(s), rng)``
         (see there for the draw order), drawn through ``liapq_ros.core.draws``. When no
@@ -247,7 +251,8 @@ class AdaptivePlayQLearner:
 
     def observe(self, state: int, joint_action: int, reward: float, next_state: int,
                 record_history: bool = True) -> None:
-        """Learn from one transition (s, a, r_j, s'): one learning iteration.
+        """
+        Learn from one transition (s, a, r_j, s'): one learning iteration.
 
         ``record_history=False``: the others' joint action is in H_j(s) already (a failed
         verification trial of the deployed team recorded it while it played).
@@ -309,7 +314,8 @@ class AdaptivePlayQLearner:
     # The lock-step protocol (see protocol.py); identical in both modes
     # ----------------------------------------------------------------------------------
     def handle(self, observation: StepObservation) -> ActionReply | TrialReport:
-        """Answer one observation of the world: an action, or the end-of-trial report.
+        """
+        Answer one observation of the world: an action, or the end-of-trial report.
 
         The observation's ``kind`` (``protocol.TrialKind``) says how: learning trials learn
         and act by adaptive play; verification and deployment trials go to
@@ -335,7 +341,8 @@ class AdaptivePlayQLearner:
                            self.is_solved(state))
 
     def _handle_verification(self, observation: StepObservation) -> ActionReply | TrialReport:
-        """A verification trial: the team as frozen (``VERIFY``) or as deployed (``VERIFY_PLAY``).
+        """
+        Answer an observation of a verification trial: the team frozen (``VERIFY``) or deployed (``VERIFY_PLAY``).
 
         Frozen: the greedy action, no draw from the generator, nothing changes. Deployed:
         :meth:`play` with the history updates of deployment. Nothing else is learned while
@@ -380,7 +387,7 @@ class AdaptivePlayQLearner:
                 self._reachable.changed_states.add(state)
 
     def _handle_play(self, observation: StepObservation) -> ActionReply | TrialReport:
-        """A deployment episode (SPEC section 6): histories updated, nothing else learned."""
+        """Answer an observation of a deployment episode (SPEC section 6): histories updated, nothing learned."""
         if observation.joint_action != NO_ACTION:
             self._record_history(observation.state, observation.joint_action)
         if observation.trial_end:
@@ -391,7 +398,8 @@ class AdaptivePlayQLearner:
                            self.is_solved(state))
 
     def play(self, state: int) -> int:
-        """A deployed robot's action: adaptive play without exploration (SPEC section 6).
+        """
+        Return a deployed robot's action: adaptive play without exploration (SPEC section 6).
 
         The best response to ``sample_size`` entries of H_j(s) (the whole window when it is
         not longer), ties broken by the generator; in a state without a record, the
@@ -450,7 +458,7 @@ class AdaptivePlayQLearner:
     # Results
     # ----------------------------------------------------------------------------------
     def policy_table(self) -> dict[int, int]:
-        """The learned greedy action in every joint state this learner has learned in."""
+        """Return the learned greedy action in every joint state this learner has learned in."""
         return {state: self.greedy_action(state) for state in self.records}
 
     def state_updates(self, state: int) -> int:
@@ -459,7 +467,8 @@ class AdaptivePlayQLearner:
 
 
 class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
-    """LIAPQ: IAPQ plus labeling of solved joint states (SPEC section 4, Algorithm 1).
+    """
+    LIAPQ: IAPQ plus labeling of solved joint states (SPEC section 4, Algorithm 1).
 
     Pr_j(Z | s, a_j) estimates the chance that a_j in s leads to a successor not seen yet
     from (s, a_j). With U_L = R_L / (1 - gamma), the action values are bounded by
@@ -538,7 +547,8 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         return summary
 
     def _greedy_successors(self, record: StateRecord) -> tuple[int, tuple[int, ...]]:
-        """(BR_j, the s' with Tr(s, BR_j, s', delta) = 1) of a state with a record, cached.
+        """
+        (BR_j, the s' with Tr(s, BR_j, s', delta) = 1) of a state with a record, cached.
 
         The searches over Tr need only this part of the summary.
         """
@@ -597,7 +607,8 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         return 0.0 if state == self._terminal else max(self.utilities(state))
 
     def model_backups(self, state: int) -> np.ndarray | None:
-        """B(s, a_j, a_-j) of every joint action observed in ``state`` (NaN elsewhere).
+        """
+        B(s, a_j, a_-j) of every joint action observed in ``state`` (NaN elsewhere).
 
         B = mean reward + gamma * sum_s' n(s, a, s') / n(s, a) V_j(s'), from the learner's
         own counts; None for a state without a record.
@@ -611,7 +622,8 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         return backups
 
     def _backups(self, record: StateRecord) -> list[tuple[int, int, float]]:
-        """(a_j, a_-j, B) of every observed joint action (n(s, a) > 0) of ``record``, row by row.
+        """
+        (a_j, a_-j, B) of every observed joint action (n(s, a) > 0) of ``record``, row by row.
 
         In Python floats, in the order of operations of the array expressions
         ``expected[a] += n(s, a, s') V_j(s')`` (over the transitions in their order, from
@@ -650,7 +662,7 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         return backups
 
     def bellman_error(self, state: int) -> float:
-        """LRTDP's residual |V_j(s) - max_a sum Pi_hat B(s, a, .)| on the empirical model."""
+        """Return LRTDP's residual |V_j(s) - max_a sum Pi_hat B(s, a, .)| on the empirical model."""
         record = self.records.get(state)
         if record is None:
             return 0.0
@@ -661,7 +673,7 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         return abs(self.state_value(state) - max(backed_up.dot(record.history.distribution()).tolist()))
 
     def backup(self, state: int) -> None:
-        """LRTDP's update: Q(s, a_j, a_-j) <- B(s, a_j, a_-j) for every observed joint action."""
+        """Apply LRTDP's update: Q(s, a_j, a_-j) <- B(s, a_j, a_-j) for every observed joint action."""
         record = self.records.get(state)
         if record is None:
             return
@@ -673,7 +685,8 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         self._reachable.changed_states.add(state)
 
     def tr_successors(self, state: int) -> tuple[int, ...]:
-        """The s' with Tr(s, BR_j(Pi_hat_-j(s)), s', delta) = 1: ``summary(state).successors``.
+        """
+        Return the s' with Tr(s, BR_j(Pi_hat_-j(s)), s', delta) = 1: ``summary(state).successors``.
 
         Computed without deciding Converged(s) (the searches over Tr need only this); an
         instance whose ``summary`` is replaced (tests) is followed.
@@ -687,7 +700,8 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         return (cached if cached is not None else self._greedy_successors(record))[1]
 
     def check_solved(self, state: int) -> bool:
-        """Algorithm 1: depth-first over Tr-successors, stopping at the first unconverged state.
+        """
+        Algorithm 1: depth-first over Tr-successors, stopping at the first unconverged state.
 
         If every state met is converged, all of them (the closed stack) are labeled solved;
         otherwise, with ``labeling = bellman``, they are backed up (LRTDP).
@@ -739,7 +753,8 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         self._reachable = ReachableStates(self)
 
     def forget_labels(self) -> int:
-        """Drop every solved label; labeling decides them again from the current tables.
+        """
+        Drop every solved label; labeling decides them again from the current tables.
 
         A label is a claim about the joint behaviour, made against what the other robots
         did. When another robot's learner restarts from an older checkpoint (or this one
@@ -783,7 +798,8 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         return len(dropped)
 
     def _search_reachable(self) -> tuple[list[int], dict[int, tuple[int, ...]]]:
-        """Breadth-first search from s0 over Tr under the current greedy policy.
+        """
+        Breadth-first search from s0 over Tr under the current greedy policy.
 
         Returns the states in search order and the expanded ones (unsolved, non-terminal:
         the search does not continue past solved or terminal states) with their successors.
@@ -805,7 +821,8 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         return order, expanded
 
     def reachable_states(self) -> list[int]:
-        """Joint states reachable from s0 through Tr under the current greedy policy.
+        """
+        Joint states reachable from s0 through Tr under the current greedy policy.
 
         The search does not continue past solved or terminal states (their Tr-successors
         were solved when they were labeled).
@@ -813,14 +830,15 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         return self._search_reachable()[0]
 
     def propose_start_state(self) -> tuple[int, int]:
-        """The least-updated unsolved state reachable from s0 (ties: lowest index), or none."""
+        """Return the least-updated unsolved state reachable from s0 (ties: lowest index), or none."""
         if self.start_state_solved:
             return NO_STATE, 0
         return self._reachable.least_updated()
 
 
 class ReachableStates:
-    """The unsolved joint states reachable from s0 through Tr, kept up to date between trials.
+    """
+    The unsolved joint states reachable from s0 through Tr, kept up to date between trials.
 
     This is the set :meth:`LabeledAdaptivePlayQLearner.reachable_states` would search,
     maintained incrementally because a new search after every trial costs more than the
@@ -960,7 +978,7 @@ class ReachableStates:
             self._rebuild_heap()
 
     def _closure(self, sources: list[int]) -> set[int]:
-        """The states reachable from ``sources`` through the current (old) edges."""
+        """Return the states reachable from ``sources`` through the current (old) edges."""
         expanded = self.expanded
         closure: set[int] = set()
         stack = list(sources)
@@ -1012,7 +1030,7 @@ def compute_relaxation(game: GridGame, config: LearnerConfig) -> np.ndarray:
 
 def make_learner(game: GridGame, config: LearnerConfig,
                  relaxation_q: np.ndarray | None = None) -> AdaptivePlayQLearner:
-    """The learner class for ``config.algorithm``."""
+    """Return a learner of the class for ``config.algorithm``."""
     config.validate(game.num_robots)
     cls = LabeledAdaptivePlayQLearner if config.algorithm == "liapq" else AdaptivePlayQLearner
     return cls(game, config, relaxation_q)

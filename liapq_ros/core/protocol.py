@@ -1,4 +1,5 @@
-"""What the world, the learners and the referee say to each other, in both modes.
+"""
+What the world, the learners and the referee say to each other, in both modes.
 
 The in-process engine passes these objects directly; the ROS nodes carry the same fields
 in standard messages (see ``liapq_ros/messages.py`` and the README). One step of the

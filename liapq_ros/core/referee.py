@@ -1,4 +1,5 @@
-"""The coordinator's logic: the stopping criterion, budgets, the next start state, records.
+"""
+The coordinator's logic: the stopping criterion, budgets, the next start state, records.
 
 Stopping (SPEC section 4, Definition 3, and what we add): when every learner reports s0
 solved, the paper halts. With ``verification_trials = N > 0`` (the default) the referee
@@ -152,7 +153,7 @@ _KIND_NAMES = {kind: kind.name.lower() for kind in TrialKind}
 
 
 def choose_start_state(reports: Sequence[TrialReport], start_state: int) -> int:
-    """The next trial's start state from the learners' reports (rule in the module doc)."""
+    """Return the next trial's start state from the learners' reports (rule in the module doc)."""
     best, best_key = start_state, None
     for report in reports:
         if report.proposal == NO_STATE:
@@ -164,7 +165,8 @@ def choose_start_state(reports: Sequence[TrialReport], start_state: int) -> int:
 
 
 class TrialReferee:
-    """Collects each trial's reports, halts by Definition 3 or a budget, records the run.
+    """
+    Collects each trial's reports, halts by Definition 3 or a budget, records the run.
 
     ``records`` holds every trial's :class:`TrialRecord`, unless a ``record_sink`` is
     given: then it holds only the latest (a checkpoint evaluation may still set its
@@ -267,7 +269,8 @@ class TrialReferee:
         return self._fallback
 
     def evaluate(self, policy_tables: Sequence[Mapping[int, int]]) -> PolicyEvaluation:
-        """Exact V^pi(s0) of the joint policy of the learners' greedy tables (SPEC section 5).
+        """
+        Exact V^pi(s0) of the joint policy of the learners' greedy tables (SPEC section 5).
 
         In a state a learner never learned in, it plays its relaxation's greedy action.
         """
