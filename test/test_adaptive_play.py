@@ -232,3 +232,50 @@ def test_adaptive_play_validation(kwargs, parameter):
     with pytest.raises(ParameterError) as info:
         AdaptivePlay(num_actions=4, **kwargs)
     assert info.value.parameter == parameter
+
+
+# --------------------------------------------------------------------------------------
+# The shortcuts of the learning loop are the plain formulas
+# --------------------------------------------------------------------------------------
+def test_frequent_count_gives_the_frequent_set():
+    rng = np.random.default_rng(0)
+    for num_other_actions in (1, 4, 16):
+        for threshold in (0.0, 0.0625, 0.1, 0.15, 0.2, 0.25, 1 / 3, 0.5, 0.7, 1.0):
+            for _ in range(300):
+                history = OpponentHistory(int(rng.integers(1, 12)), num_other_actions)
+                for a in rng.integers(num_other_actions, size=int(rng.integers(0, 25))):
+                    history.record(int(a))
+                least = history.frequent_count(threshold)
+                by_count = frozenset(a for a, c in enumerate(history.counts) if c >= least)
+                assert by_count == history.frequent(threshold), (threshold, history.counts, least)
+
+
+def test_a_sample_distribution_is_the_bincount_of_the_picks():
+    play = AdaptivePlay(memory=10, sample_size=5, exploration=0.0, num_actions=4)
+    rng = np.random.default_rng(3)
+    for num_other_actions in (4, 16):
+        history = OpponentHistory(10, num_other_actions)
+        for _ in range(300):
+            history.record(int(rng.integers(num_other_actions)))
+            if len(history) <= 5:
+                continue
+            twin = np.random.default_rng(rng.integers(1 << 30))
+            state = twin.bit_generator.state
+            distribution = play.draw_sample(history, num_other_actions, twin)
+            twin.bit_generator.state = state
+            picks = twin.choice(len(history), size=5, replace=False)
+            window = list(history.window)
+            expected = np.bincount([window[i] for i in picks], minlength=num_other_actions) / 5
+            assert distribution.tobytes() == expected.tobytes()
+
+
+def test_the_dot_products_are_the_matmul_products_bit_for_bit():
+    # The learners use ndarray.dot for Q @ Pi_hat (less call overhead); both are one BLAS gemv.
+    rng = np.random.default_rng(0)
+    for shape in ((4, 4), (4, 16), (4, 64)):
+        for _ in range(2000):
+            q = rng.standard_normal(shape) * 10.0 ** rng.integers(-3, 3)
+            counts = rng.integers(0, 4, size=shape[1])
+            counts[0] += 1
+            distribution = counts / counts.sum()
+            assert q.dot(distribution).tobytes() == (q @ distribution).tobytes()
