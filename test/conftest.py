@@ -28,8 +28,20 @@ import rosgraph_util
 def pytest_configure(config):
     config.addinivalue_line("markers", "ros: starts processes (ROS nodes, liapq, colcon, workers) or an rclpy "
                                        "context; deselect with -m 'not ros'")
+    config.addinivalue_line("markers", "multihost: runs nodes in network namespaces of their own (root, iproute2, "
+                                       "iptables); deselect with -m 'not multihost'")
     for name in ("linter", "flake8", "pep257"):     # ament_lint's own markers
         config.addinivalue_line("markers", f"{name}: an ament linter")
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Say why the multi-host tests did not run (not root, iproute2 or iptables missing)."""
+    reasons = set()
+    for report in terminalreporter.stats.get("skipped", []):
+        if "multihost" in getattr(report, "keywords", {}) and isinstance(report.longrepr, tuple):
+            reasons.add(report.longrepr[2].removeprefix("Skipped: "))
+    for reason in sorted(reasons):
+        terminalreporter.write_line(f"NOTE: {reason}")
 
 
 def _require_ros_marker(request) -> None:
@@ -146,3 +158,33 @@ def probe(request):
     _require_ros_marker(request)
     rosgraph_util.require_rclpy()
     return rosgraph_util.probe_node
+
+
+@pytest.fixture
+def network_factory(request):
+    """Make :class:`liapq_ros.multihost.VirtualNetwork` s (``make(hosts, multicast=True)``), removed after the test.
+
+    Skips (saying why) where the process is not root or iproute2/iptables are missing;
+    first removes what killed earlier runs left.
+    """
+    import multihost
+
+    _require_ros_marker(request)
+    multihost.skip_unless_multihost_possible()
+    from liapq_ros.multihost import VirtualNetwork, cleanup_leftovers
+
+    removed = cleanup_leftovers()
+    if removed:
+        print(f"removed leftovers of earlier runs: {', '.join(removed)}")
+    made = []
+
+    def make(hosts=multihost.GRAPH_HOSTS, multicast: bool = True) -> VirtualNetwork:
+        network = VirtualNetwork(hosts, multicast=multicast)
+        made.append(network)
+        return network.create()
+
+    try:
+        yield make
+    finally:
+        for network in made:
+            network.destroy()

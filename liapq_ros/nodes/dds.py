@@ -16,11 +16,46 @@ def default_discovery_range() -> None:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 
-#: Fast DDS participant discovery: announce every 0.5 s (default 3 s) and drop a silent
-#: participant after 5 s (default 20 s). A node that misses the first announcements of a
-#: peer (it happens on a loaded machine) then finds it within 0.5 s, not 3 s; the
-#: endpoints of a killed process leave the matched counts after 5 s.
-FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+#: How fast a reliable writer repairs a lost message (Fast DDS 2.14's defaults: a
+#: heartbeat every 3 s, 5 ms before a NACK is answered, 5 ms before a heartbeat is). A
+#: reliable reader learns of a loss only from the writer's heartbeat and delivers nothing
+#: after the gap until it is repaired, and the lock step waits for every repair: with 5%
+#: loss on every link of a graph spread over hosts the defaults made 1.2 steps/s instead
+#: of ~350 (issue 14). A heartbeat every 2 ms, answered at once, repairs within a few ms
+#: (benchmarks/bench_multihost.py, docs/multi_machine.md). A writer heartbeats only while
+#: a reader has not acknowledged everything; on one host it costs nothing measurable.
+HEARTBEAT_PERIOD_NS = 2_000_000
+
+
+def _duration(ns: int) -> str:
+    return f"<sec>{ns // 10**9}</sec><nanosec>{ns % 10**9}</nanosec>"
+
+
+def fastdds_profile(heartbeat_period_ns: int | None = HEARTBEAT_PERIOD_NS) -> str:
+    """
+    Return the Fast DDS XML profile of the nodes (``heartbeat_period_ns`` None: Fast DDS's repair timing).
+
+    Participant discovery: announce every 0.5 s (default 3 s) and drop a silent participant
+    after 5 s (default 20 s). A node that misses the first announcements of a peer (it
+    happens on a loaded machine) then finds it within 0.5 s, not 3 s; the endpoints of a
+    killed process leave the matched counts after 5 s. Every data writer and reader
+    repairs losses fast (:data:`HEARTBEAT_PERIOD_NS`, answered without delay).
+    """
+    repair = ""
+    if heartbeat_period_ns is not None:
+        repair = f"""
+  <data_writer profile_name="liapq_ros_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod>{_duration(heartbeat_period_ns)}</heartbeatPeriod>
+      <nackResponseDelay>{_duration(0)}</nackResponseDelay>
+    </times>
+  </data_writer>
+  <data_reader profile_name="liapq_ros_reader" is_default_profile="true">
+    <times>
+      <heartbeatResponseDelay>{_duration(0)}</heartbeatResponseDelay>
+    </times>
+  </data_reader>"""
+    return f"""<?xml version="1.0" encoding="UTF-8" ?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="liapq_ros_discovery" is_default_profile="true">
     <rtps>
@@ -31,9 +66,13 @@ FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
         </discovery_config>
       </builtin>
     </rtps>
-  </participant>
+  </participant>{repair}
 </profiles>
 """
+
+
+#: What :func:`default_fastdds_profile` gives the nodes.
+FASTDDS_PROFILE = fastdds_profile()
 
 
 def default_fastdds_profile() -> None:

@@ -1,0 +1,393 @@
+"""The graph across machines: one network namespace per node, real UDP between them.
+
+Each node runs on a host of its own (liapq_ros.multihost: a namespace with its own veth
+into one bridge, its own address on 10.231.0.0/24, hostname and /dev/shm), started with
+exactly the command docs/multi_machine.md gives for that machine. Skipped, saying why,
+where the process is not root or iproute2/iptables are missing (CI installs iptables).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from multihost import (COORDINATOR_FILE, DEFAULT_GAME, PAPER_GAME, ROBOT_FILES, HostGraph, assert_counters_agree,
+                       assert_same_run, default_commands, host_env, in_process_run, relative,
+                       skip_unless_multihost_possible, summary_rate)
+from rosgraph_util import REPO, read_summary, require_rclpy
+
+from liapq_ros.multihost import (HOSTS, VirtualNetwork, cleanup_leftovers, discovery_environment, export_line,
+                                 machine_commands)
+
+pytestmark = [pytest.mark.ros, pytest.mark.multihost]
+
+DOCS = REPO / "docs" / "multi_machine.md"
+#: Budgets of the shorter runs (a few seconds each on clean links).
+LOSS_TRIALS = 400
+PAPER_TRIALS = 500
+
+
+def setup_module():
+    require_rclpy()
+
+
+# ----------------------------------------------------------------------------------------
+# The harness itself: plain UDP between the namespaces
+# ----------------------------------------------------------------------------------------
+_UDP_PROBE = r"""
+import socket, struct, sys, time
+mode, port, group = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+if mode == "recv":
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    s.bind(("", port))
+    s.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, struct.pack("4s4s", socket.inet_aton(group),
+                 socket.inet_aton(sys.argv[4])))
+    s.settimeout(0.2)
+    print("ready", flush=True)
+    got, end = set(), time.monotonic() + float(sys.argv[5])
+    while time.monotonic() < end:
+        try:
+            got.add(s.recv(100).decode())
+        except socket.timeout:
+            pass
+    print(" ".join(sorted(got)), flush=True)
+else:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(sys.argv[4]))
+    for i in range(20):
+        for target in sys.argv[5:]:
+            s.sendto(f"{'mc' if target == group else 'uc'}".encode(), (target, port))
+        time.sleep(0.01)
+"""
+
+
+def _udp_exchange(network: VirtualNetwork, sender: str, receivers: list[str], port: int = 47001) -> dict[str, set]:
+    """What each receiver got of 20 unicast ('uc') and 20 multicast ('mc') datagrams from ``sender``."""
+    group = "239.255.0.1"
+    procs = {}
+    for name in receivers:
+        procs[name] = subprocess.Popen(
+            network.in_host(name, [sys.executable, "-S", "-c", _UDP_PROBE, "recv", str(port), group,
+                                   network.address(name), "1.5"]),
+            stdout=subprocess.PIPE, text=True)
+    for proc in procs.values():
+        assert proc.stdout.readline().strip() == "ready"
+    targets = [group] + [network.address(name) for name in receivers]
+    subprocess.run(network.in_host(sender, [sys.executable, "-S", "-c", _UDP_PROBE, "send", str(port), group,
+                                            network.address(sender), *targets]), check=True, timeout=30)
+    out = {}
+    for name, proc in procs.items():
+        text, _ = proc.communicate(timeout=30)
+        out[name] = set(text.split())
+    return out
+
+
+def _netns_names() -> set[str]:
+    return {line.split()[0] for line in subprocess.run(["ip", "netns", "list"], capture_output=True,
+                                                       text=True).stdout.splitlines() if line}
+
+
+def _link_names() -> set[str]:
+    out = subprocess.run(["ip", "-o", "link", "show"], capture_output=True, text=True).stdout
+    return {line.split(":")[1].strip().split("@")[0] for line in out.splitlines() if ":" in line}
+
+
+def test_hosts_talk_through_the_bridge_and_faults_act_on_their_links(network_factory):
+    network = network_factory(hosts=("a", "b", "c"))
+    namespaces = {h.netns for h in network.hosts.values()}
+    assert namespaces <= _netns_names()
+    assert {network.bridge, *(h.link for h in network.hosts.values())} <= _link_names()
+    assert [h.address for h in network.hosts.values()] == ["10.231.0.1", "10.231.0.2", "10.231.0.3"]
+    # Multicast on: unicast and multicast reach both other hosts.
+    assert _udp_exchange(network, "a", ["b", "c"]) == {"b": {"uc", "mc"}, "c": {"uc", "mc"}}
+    # Multicast off on the bridge: unicast only.
+    network.set_multicast(False)
+    assert _udp_exchange(network, "a", ["b", "c"]) == {"b": {"uc"}, "c": {"uc"}}
+    network.set_multicast(True)
+    # Loss 1.0 on b's link: b gets nothing, c everything; the rule counts b's drops.
+    network.set_loss(1.0, ["b"])
+    assert _udp_exchange(network, "a", ["b", "c"]) == {"b": set(), "c": {"uc", "mc"}}
+    assert network.dropped("b")["loss"] >= 40
+    network.set_loss(0.0, ["b"])
+    # A cut host neither receives nor sends; healed, it does both again.
+    network.cut("c")
+    assert _udp_exchange(network, "a", ["b", "c"]) == {"b": {"uc", "mc"}, "c": set()}
+    assert _udp_exchange(network, "c", ["a"]) == {"a": set()}
+    network.heal("c")
+    assert _udp_exchange(network, "c", ["a"]) == {"a": {"uc", "mc"}}
+    network.destroy()
+    assert not namespaces & _netns_names()
+    assert not {network.bridge, *(h.link for h in network.hosts.values())} & _link_names()
+
+
+def test_leftovers_of_a_killed_run_are_removed_and_live_runs_kept(network_factory):
+    skip_unless_multihost_possible()
+    live = network_factory(hosts=("a",))
+    # A run whose process is gone: a pid that does not exist (the kernel's limit is higher).
+    dead_pid = next(p for p in range(4_000_000, 4_100_000) if not Path(f"/proc/{p}").exists())
+    dead_ns, dead_bridge = f"liapq-{dead_pid}a-world", f"lqb{dead_pid}a"
+    subprocess.run(["ip", "netns", "add", dead_ns], check=True)
+    subprocess.run(["ip", "link", "add", dead_bridge, "type", "bridge"], check=True)
+    try:
+        removed = cleanup_leftovers()
+        assert dead_ns in removed and dead_bridge in removed
+        assert dead_ns not in _netns_names() and dead_bridge not in _link_names()
+        assert live.hosts["a"].netns in _netns_names() and live.bridge in _link_names()
+    finally:
+        subprocess.run(["ip", "netns", "del", dead_ns], capture_output=True)
+        subprocess.run(["ip", "link", "del", dead_bridge], capture_output=True)
+
+
+def test_a_killed_run_leaves_nothing_after_the_next_cleanup(tmp_path):
+    """The user script's network survives a SIGKILL of its process; ``cleanup`` removes it."""
+    skip_unless_multihost_possible()
+    script = ("import sys, time; sys.path.insert(0, sys.argv[1]);"
+              "from liapq_ros.multihost import VirtualNetwork;"
+              "n = VirtualNetwork(('x', 'y')).create(); print(n.tag, flush=True); time.sleep(60)")
+    proc = subprocess.Popen([sys.executable, "-c", script, str(REPO)], stdout=subprocess.PIPE, text=True)
+    tag = proc.stdout.readline().strip()
+    proc.kill()
+    proc.wait()
+    assert f"liapq-{tag}-x" in _netns_names()
+    result = subprocess.run([sys.executable, "-m", "liapq_ros.multihost", "cleanup"], capture_output=True,
+                            text=True, cwd=REPO, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert f"liapq-{tag}-x" in result.stdout
+    assert not any(tag in name for name in _netns_names() | _link_names())
+
+
+# ----------------------------------------------------------------------------------------
+# Discovery as users configure it
+# ----------------------------------------------------------------------------------------
+def _run_graph(network, commands, env, timeout: float) -> tuple[HostGraph, dict]:
+    graph = HostGraph(network, commands, env).start()
+    try:
+        codes = graph.wait(timeout)
+    finally:
+        graph.stop()
+    assert codes == {"world": 0, "robot_0/learner": 0, "robot_1/learner": 0, "coordinator": 0}, graph.log.text()
+    assert "Traceback" not in graph.log.text(tail=10**7)
+    return graph, codes
+
+
+def _traffic_went_over_the_links(network, summary) -> dict:
+    """Every host received UDP on its link; the world at least two actions per step."""
+    received = {name: network.udp_received(name) for name in HOSTS}
+    assert received["world"] >= 2 * summary["iterations"], received
+    assert all(count > 0 for count in received.values()), received
+    return received
+
+
+def test_subnet_discovery_runs_the_default_scenario_as_in_process(network_factory, tmp_path, tmp_path_factory):
+    network = network_factory(multicast=True)
+    network.count_udp()
+    out = tmp_path / "out"
+    graph, _ = _run_graph(network, default_commands(out), host_env("subnet", network), timeout=240)
+    local = in_process_run(tmp_path_factory.getbasetemp(), [DEFAULT_GAME, *ROBOT_FILES])
+    summary = assert_same_run(out, local)
+    assert summary["halt_reason"] == "all_start_states_solved"
+    assert_counters_agree(graph, summary)
+    received = _traffic_went_over_the_links(network, summary)
+    print(f"SUBNET discovery, default scenario: {summary['trials']} trials, {summary['iterations']} iterations "
+          f"in {summary['wall_s']:.1f} s ({summary_rate(summary):.0f} steps/s) = liapq train; UDP packets "
+          f"received per host: {received}")
+
+
+def test_static_peers_without_multicast_run_the_paper_scenario_as_in_process(network_factory, tmp_path,
+                                                                             tmp_path_factory):
+    network = network_factory(multicast=False)
+    network.count_udp()
+    out = tmp_path / "out"
+    commands = machine_commands([relative(PAPER_GAME)], 2, learner_params=[f"output_dir:={out}"],
+                                coordinator_params=[f"output_dir:={out}", f"max_trials:={PAPER_TRIALS}"])
+    env = host_env("static", network)
+    assert env["ROS_STATIC_PEERS"] == "10.231.0.1;10.231.0.2;10.231.0.3;10.231.0.4;10.231.0.5"
+    graph, _ = _run_graph(network, commands, env, timeout=240)
+    local = in_process_run(tmp_path_factory.getbasetemp(), [PAPER_GAME], (f"max_trials={PAPER_TRIALS}",))
+    summary = assert_same_run(out, local)
+    assert summary["halt_reason"] == "max_trials" and summary["trials"] == PAPER_TRIALS
+    assert_counters_agree(graph, summary)
+    received = _traffic_went_over_the_links(network, summary)
+    print(f"static peers, multicast off, paper scenario p = 0.99: {summary['trials']} trials, "
+          f"{summary['iterations']} iterations in {summary['wall_s']:.1f} s ({summary_rate(summary):.0f} steps/s)"
+          f" = liapq train; UDP packets received per host: {received}")
+
+
+def test_multicast_discovery_needs_multicast_and_localhost_reaches_no_other_host(network_factory, tmp_path):
+    """The nodes' default (LOCALHOST) sends nothing to other hosts; SUBNET needs multicast."""
+    observe_s = 8.0
+    for mode, multicast in (("localhost", True), ("subnet", False)):
+        network = network_factory(hosts=HOSTS, multicast=multicast)
+        network.count_udp()
+        env = host_env(mode, network)
+        graph = HostGraph(network, default_commands(tmp_path / mode), env, observer=False).start()
+        try:
+            time.sleep(observe_s)
+            running = {name: proc.running() for name, proc in graph.procs.items()}
+        finally:
+            graph.stop()
+        log = graph.log.text(tail=10**6)
+        assert all(running.values()), (mode, running, log)    # waiting for their peers, not failed
+        assert "ready" not in log and "grid" not in log, (mode, log)   # no hello, no game parameters
+        received = {name: network.udp_received(name) for name in HOSTS}
+        if mode == "localhost":
+            assert received == {name: 0 for name in HOSTS}, received   # not a packet left its host
+        print(f"{mode} discovery, multicast {'on' if multicast else 'off'}: no node found another in "
+              f"{observe_s:.0f} s; UDP packets received per host: {received}")
+        network.destroy()
+
+
+def test_docs_give_each_machine_the_commands_the_tests_run():
+    text = DOCS.read_text()
+    out = Path("/tmp/liapq")
+    for command in default_commands(out):
+        assert command.shell() in text, command.shell()
+    peers = [f"10.231.0.{i}" for i in range(1, 5)]
+    for mode in ("subnet", "static"):
+        line = export_line(discovery_environment(mode, 42, peers))
+        assert line in text, line
+
+
+# ----------------------------------------------------------------------------------------
+# Faults: packet loss on every host's link
+# ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("loss", [0.01, 0.05, 0.20])
+def test_packet_loss_on_every_link_keeps_the_in_process_run(network_factory, tmp_path, tmp_path_factory, loss):
+    network = network_factory(multicast=True)
+    network.set_loss(loss, HOSTS)
+    network.count_udp()
+    out = tmp_path / "out"
+    commands = default_commands(out, f"max_trials:={LOSS_TRIALS}")
+    graph, _ = _run_graph(network, commands, host_env("subnet", network), timeout=300)
+    local = in_process_run(tmp_path_factory.getbasetemp(), [DEFAULT_GAME, *ROBOT_FILES],
+                           (f"max_trials={LOSS_TRIALS}",))
+    summary = assert_same_run(out, local)
+    counters = assert_counters_agree(graph, summary)
+    dropped = {name: network.dropped(name)["loss"] for name in HOSTS}
+    received = {name: network.udp_received(name) for name in HOSTS}
+    for name in HOSTS:      # the rule dropped about the share asked for (binomial, generous bounds)
+        expected = loss * received[name]
+        assert 0.3 * expected <= dropped[name] <= 2.5 * expected + 10, (name, dropped, received)
+    print(f"loss {loss:.0%} on every link: {summary['trials']} trials, {summary['iterations']} iterations in "
+          f"{summary['wall_s']:.1f} s ({summary_rate(summary):.0f} steps/s) = liapq train; packets dropped "
+          f"{dropped} of {received} received; world resent {counters['world']['resent']}, learners resent "
+          f"{counters['robot_0']['resent']} + {counters['robot_1']['resent']}")
+
+
+# ----------------------------------------------------------------------------------------
+# Faults: partitions (a host cut off: nothing in, nothing out), then healed
+# ----------------------------------------------------------------------------------------
+DETECTION_BOUND_S = 4.0
+#: The cuts, one after the other in one run: (host, seconds cut off, trials done before).
+#: The coordinator is cut off for 5 s only: what should happen to a longer partition of
+#: it depends on the dead-coordinator timeout of issue 12 (see docs/multi_machine.md).
+CUTS = (("robot_0", 5.0, 100), ("world", 5.0, 250), ("coordinator", 5.0, 400), ("robot_0", 30.0, 550),
+        ("world", 30.0, 750))
+#: The default epsilon of Definition 1: V^pi(s0) of the halted run is within it of V*(s0).
+VALUE_BOUND = 0.1
+
+_TINY = {"width": 3, "height": 3, "starts": [0, 0, 2, 0], "goals": [2, 2, 0, 2]}
+
+
+def _tiny_game_file(directory: Path) -> Path:
+    """config/default_game.yaml on a 3 x 3 grid (~1,240 trials, ~3,260 steps to the halt)."""
+    import yaml
+
+    sections = yaml.safe_load(DEFAULT_GAME.read_text())
+    sections["/**"]["ros__parameters"].update(_TINY)
+
+    class NoAliases(yaml.SafeDumper):
+        def ignore_aliases(self, data):
+            return True
+
+    path = directory / "tiny_game.yaml"
+    path.write_text(yaml.dump(sections, Dumper=NoAliases, sort_keys=False))
+    return path
+
+
+#: What each watcher logs when it notices the cut-off host, and when it sees it back.
+_NOTICES = {
+    "robot_0": {"world": r"learner of robot 0\b.* missing", "coordinator": r"robot_0 missing"},
+    "world": {"world": r"learner of robot .* missing", "coordinator": r"world missing"},
+    # Nobody watches the coordinator yet (issue 12): it notices that it is cut off itself.
+    "coordinator": {"coordinator": r"(world|robot_\d) missing"},
+}
+_BACK = {
+    "robot_0": {"world": r"every learner is back", "coordinator": r"robot_0 is back"},
+    "world": {"world": r"every learner is back", "coordinator": r"world is back"},
+    "coordinator": {"coordinator": r"(world|robot_\d) is back"},
+}
+
+
+def _cut_and_heal(graph: HostGraph, network: VirtualNetwork, host: str, seconds: float) -> dict:
+    """Cut ``host`` off for ``seconds``; check the others notice, pause, do not halt; heal it."""
+    cut = time.time()
+    network.cut(host)
+    done_at_cut = graph.trials_done()
+    notices = {}
+    for watcher, pattern in _NOTICES[host].items():
+        notices[watcher] = graph.wait_for(lambda w=watcher, p=pattern: graph.log.first(w, p, after=cut),
+                                          seconds, f"{watcher} to notice {host} cut off") - cut
+    time.sleep(max(0.0, cut + seconds - time.time()))
+    during = graph.observed("/world/status")
+    healed = time.time()
+    network.heal(host)
+    backs = {}
+    for watcher, pattern in _BACK[host].items():
+        backs[watcher] = graph.wait_for(lambda w=watcher, p=pattern: graph.log.first(w, p, after=healed),
+                                        60, f"{watcher} to see {host} back") - healed
+    graph.wait_for(lambda: graph.trials_done() > done_at_cut + 20, 60, f"the run to go on after {host} healed")
+    halt = graph.log.first("coordinator", r"halt:", after=cut)
+    assert halt is None or halt > healed, f"a halt while {host} was cut off"
+    if host.startswith("robot_"):
+        # The world (the observer hears it) stepped no more once it paused, and said so.
+        paused_at = cut + notices["world"] + 0.5
+        steps = [int(r["values"]["steps_published"]) for t, r in during if paused_at <= t <= healed]
+        assert steps and len(set(steps)) == 1, ("the world stepped while paused", steps)
+        assert all(r["values"]["paused"] == "True" for t, r in during if paused_at <= t <= healed), during[-3:]
+    return {"host": host, "cut_s": seconds, "at_trials": done_at_cut, "noticed_s": notices, "back_s": backs,
+            "healed": healed}
+
+
+def test_hosts_cut_off_for_5_s_and_30_s_are_noticed_and_the_run_goes_on(network_factory, tmp_path,
+                                                                        tmp_path_factory):
+    """A learner's, the world's (5 s, 30 s) and the coordinator's host (5 s) cut off in turn."""
+    network = network_factory(multicast=True)
+    game = _tiny_game_file(tmp_path)
+    out = tmp_path / "out"
+    commands = machine_commands([str(game)], 2, robot_files=[relative(f) for f in ROBOT_FILES],
+                                coordinator_files=[relative(COORDINATOR_FILE)],
+                                coordinator_params=[f"output_dir:={out}"], learner_params=[f"output_dir:={out}"])
+    graph = HostGraph(network, commands, host_env("subnet", network)).start()
+    report = []
+    try:
+        for host, seconds, at_trials in CUTS:
+            graph.wait_trials(at_trials, timeout=180)
+            report.append(_cut_and_heal(graph, network, host, seconds))
+        codes = graph.wait(timeout=240)
+    finally:
+        graph.stop()
+    for entry in report:
+        print(f"{entry['host']} cut off {entry['cut_s']:.0f} s after {entry['at_trials']} trials: noticed by "
+              + ", ".join(f"{w} in {s:.2f} s" for w, s in entry["noticed_s"].items()) + "; back for "
+              + ", ".join(f"{w} {s:.2f} s after the heal" for w, s in entry["back_s"].items()))
+    assert codes == {"world": 0, "robot_0/learner": 0, "robot_1/learner": 0, "coordinator": 0}, graph.log.text()
+    halted = graph.log.first("coordinator", r"halt:")
+    assert halted is not None and halted > report[-1]["healed"]
+    for entry in report:
+        for watcher, seconds in entry["noticed_s"].items():
+            assert seconds < DETECTION_BOUND_S, (watcher, entry)
+    summary = read_summary(out)
+    assert summary["halt_reason"] == "all_start_states_solved"
+    assert abs(summary["v_pi_start"] - summary["v_star_start"]) <= VALUE_BOUND, summary
+    # No process restarted: the pauses change nothing, the run is the in-process one.
+    local = in_process_run(tmp_path_factory.getbasetemp(), [game, *ROBOT_FILES, COORDINATOR_FILE])
+    assert_same_run(out, local)
+    assert_counters_agree(graph, summary)
+    print(f"halted ({summary['halt_reason']}) after {summary['trials']} trials, V^pi(s0) {summary['v_pi_start']:.5f},"
+          f" V*(s0) {summary['v_star_start']:.5f}; the same run as liapq train")
