@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Steps per second of the graph across hosts, with packet loss, against the graph on one host.
+"""
+Steps per second of the graph across hosts, with packet loss, against the graph on one host.
 
 Across hosts: every node in a network namespace of its own on one bridge
 (liapq_ros.multihost, ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET), with each loss level on

@@ -1,4 +1,5 @@
-"""The graph over real network links: one Linux network namespace per host, on one bridge.
+"""
+The graph over real network links: one Linux network namespace per host, on one bridge.
 
 Every node runs on its own "host": a network namespace with its own veth link into a
 Linux bridge, its own IPv4 address on one private subnet (10.231.0.0/24 by default), its
@@ -60,7 +61,8 @@ class MultihostError(RuntimeError):
 
 
 def missing_tools(faults: bool = True) -> list[str]:
-    """What keeps this process from building the network: '' when nothing does.
+    """
+    Say what keeps this process from building the network (an empty list: nothing).
 
     Returns human-readable reasons: not root, ``ip`` (iproute2) or ``iptables`` missing.
     """
@@ -98,7 +100,8 @@ class Host:
 
 
 class VirtualNetwork:
-    """Network namespaces, one per host, each with a veth into one bridge; faults by iptables.
+    """
+    Network namespaces, one per host, each with a veth into one bridge; faults by iptables.
 
     Use as a context manager (or :meth:`create` / :meth:`destroy`): the namespaces and
     links go away on exit, also when the body raises or is interrupted. Names carry this
@@ -175,7 +178,8 @@ class VirtualNetwork:
         return [h.address for h in self.hosts.values()]
 
     def in_host(self, host: str, argv: Sequence[str]) -> list[str]:
-        """``argv`` run on ``host``: in its namespace, with its own hostname and /dev/shm.
+        """
+        ``argv`` run on ``host``: in its namespace, with its own hostname and /dev/shm.
 
         ``ip netns exec`` gives the command a mount namespace of its own, so the private
         ``/dev/shm`` (a tmpfs) is seen by that command and its children only.
@@ -187,7 +191,8 @@ class VirtualNetwork:
 
     # -- the links ---------------------------------------------------------------------
     def set_multicast(self, enabled: bool) -> None:
-        """Let the bridge forward multicast (IP multicast discovery) or not.
+        """
+        Let the bridge forward multicast (IP multicast discovery) or not.
 
         Off: no bridge port floods multicast (``bridge link set ... mcast_flood off``) and
         the bridge's multicast snooping is off, so no group a host joins is forwarded
@@ -204,7 +209,8 @@ class VirtualNetwork:
 
     def _chain(self, host: str, chain: str, hooks: Sequence[tuple[str, str]], first: bool = False,
                create_only: bool = False) -> None:
-        """Make ``chain`` exist in ``host``, jumped to from ``hooks`` (``first``: before the rest).
+        """
+        Make ``chain`` exist in ``host``, jumped to from ``hooks`` (``first``: before the rest).
 
         An existing chain is emptied, unless ``create_only``.
         """
@@ -219,7 +225,8 @@ class VirtualNetwork:
             self._iptables(host, "-F", chain)
 
     def set_loss(self, probability: float, hosts: Iterable[str] | None = None) -> None:
-        """Drop each packet arriving on a host's link with ``probability`` (0: no loss).
+        """
+        Drop each packet arriving on a host's link with ``probability`` (0: no loss).
 
         One rule in the host's INPUT path (``iptables -m statistic --mode random``), so a
         packet between two hosts is dropped with that probability exactly once; traffic
@@ -234,7 +241,8 @@ class VirtualNetwork:
                                "--probability", f"{probability:.6f}", "-j", "DROP")
 
     def cut(self, host: str) -> None:
-        """Partition ``host``: nothing it sends arrives anywhere, nothing arrives at it.
+        """
+        Partition ``host``: nothing it sends arrives anywhere, nothing arrives at it.
 
         As with a pulled cable its own sends still succeed (an ``OUTPUT`` drop would fail
         them with EPERM): the rules drop what arrives on its link, and what comes from its
@@ -297,7 +305,8 @@ def _pid_alive(pid: int) -> bool:
 
 
 def cleanup_leftovers(all_runs: bool = False) -> list[str]:
-    """Remove the namespaces and links of runs whose process is gone (``all_runs``: of all).
+    """
+    Remove the namespaces and links of runs whose process is gone (``all_runs``: of all).
 
     Returns what was removed. Runs of live processes (another test run on this machine)
     are left alone unless ``all_runs``.
@@ -348,7 +357,8 @@ class MachineCommand:
 def machine_commands(game_files: Sequence[str], num_robots: int = 2, *, robot_files: Sequence[str] | None = None,
                      coordinator_files: Sequence[str] = (), coordinator_params: Sequence[str] = (),
                      learner_params: Sequence[str] = ()) -> list[MachineCommand]:
-    """What each machine runs: the same game file(s) everywhere, its own file(s) after them.
+    """
+    Give what each machine runs: the same game file(s) everywhere, its own file(s) after them.
 
     ``robot_files[j]`` is robot j's own file (default none), ``coordinator_files`` the
     coordinator's; ``coordinator_params`` and ``learner_params`` are ``NAME:=VALUE`` given
@@ -375,7 +385,8 @@ def machine_commands(game_files: Sequence[str], num_robots: int = 2, *, robot_fi
 
 
 def discovery_environment(mode: str, domain_id: int, peers: Sequence[str] = ()) -> dict[str, str]:
-    """The environment every machine sets for a discovery ``mode`` (DISCOVERY_MODES).
+    """
+    Give the environment every machine sets for a discovery ``mode`` (DISCOVERY_MODES).
 
     ``subnet``: multicast discovery on the subnet. ``static``: no multicast; every
     machine lists the others' addresses in ``ROS_STATIC_PEERS`` (and keeps automatic
@@ -396,12 +407,12 @@ def discovery_environment(mode: str, domain_id: int, peers: Sequence[str] = ()) 
 
 
 def export_line(env: dict[str, str]) -> str:
-    """The shell line that sets ``env`` (as docs/multi_machine.md shows it)."""
+    """Return the shell line that sets ``env`` (as docs/multi_machine.md shows it)."""
     return "export " + " ".join(f"{key}={shlex.quote(value)}" for key, value in env.items())
 
 
 def resolve_executable(name: str) -> list[str]:
-    """The console script ``name`` of this interpreter's environment, else ``python -m``."""
+    """Return the console script ``name`` of this interpreter's environment, else ``python -m``."""
     candidate = Path(sys.executable).parent / name
     if candidate.is_file() and os.access(candidate, os.X_OK):
         return [str(candidate)]
@@ -409,7 +420,7 @@ def resolve_executable(name: str) -> list[str]:
 
 
 def graph_on_hosts(network: VirtualNetwork, commands: Sequence[MachineCommand]) -> list[tuple[str, list[str]]]:
-    """The launcher's (name, argv) pairs: each machine's command inside its host."""
+    """Return the launcher's (name, argv) pairs: each machine's command inside its host."""
     out = []
     for command in commands:
         argv = resolve_executable(command.executable) + ["--ros-args", *command.ros_args]

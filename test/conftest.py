@@ -162,7 +162,8 @@ def probe(request):
 
 @pytest.fixture
 def network_factory(request):
-    """Make :class:`liapq_ros.multihost.VirtualNetwork` s (``make(hosts, multicast=True)``), removed after the test.
+    """
+    Make :class:`liapq_ros.multihost.VirtualNetwork` s (``make(hosts, multicast=True)``), removed after the test.
 
     Skips (saying why) where the process is not root or iproute2/iptables are missing;
     first removes what killed earlier runs left.

@@ -1,4 +1,5 @@
-"""Helpers of the multi-host tests: the graph with one network namespace per node.
+"""
+Helpers of the multi-host tests: the graph with one network namespace per node.
 
 The network is :class:`liapq_ros.multihost.VirtualNetwork` (hosts ``world``, ``robot_0``,
 ``robot_1``, ``coordinator`` and an ``observer`` no fault is applied to); each host runs
@@ -75,7 +76,8 @@ class LineLog:
         return "\n".join(lines)[-tail:]
 
     def first(self, node: str, pattern: str, after: float = 0.0) -> float | None:
-        """Wall time of the first line of ``node`` matching ``pattern`` logged after ``after``.
+        """
+        Wall time of the first line of ``node`` matching ``pattern`` logged after ``after``.
 
         Uses the time stamp the node's logger printed (``[INFO] [<seconds>]``), which the
         hosts share (one kernel clock), else the time the line reached this process.
@@ -90,7 +92,8 @@ class LineLog:
 
 
 class HostGraph:
-    """The graph's node processes started on their hosts, plus an observer; under the test's control.
+    """
+    The graph's node processes started on their hosts, plus an observer; under the test's control.
 
     Every node's output (and the observer's JSON lines) lands in :attr:`log`.
     """
@@ -120,7 +123,7 @@ class HostGraph:
         return self
 
     def observed(self, topic: str) -> list[tuple[float, dict]]:
-        """The observer's records of ``topic``: (wall time, record)."""
+        """Return the observer's records of ``topic``: (wall time, record)."""
         out = []
         for _, line in self.log.of("observer"):
             if line.startswith("{"):
@@ -179,7 +182,7 @@ class HostGraph:
 
 
 def host_env(mode: str, network: VirtualNetwork) -> dict:
-    """The test process's environment plus the discovery settings every machine sets."""
+    """Return the test process's environment plus the discovery settings every machine sets."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY"):
@@ -194,7 +197,8 @@ def relative(path: Path) -> str:
 
 
 def default_commands(out: Path, *extra_coordinator: str) -> list[MachineCommand]:
-    """The default scenario, one machine per node, results to ``out`` (docs/multi_machine.md).
+    """
+    Give the default scenario's commands, one machine per node, results to ``out`` (docs/multi_machine.md).
 
     With a ``max_trials:=N`` the coordinator does without coordinator.yaml, whose own
     ``max_trials`` would win over the ``-p``.

@@ -1,4 +1,5 @@
-"""Watch the graph from a host of its own: every status, progress and halt message as a JSON line.
+"""
+Watch the graph from a host of its own: every status, progress and halt message as a JSON line.
 
     python test/multihost_observer.py
 

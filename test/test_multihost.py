@@ -1,4 +1,5 @@
-"""The graph across machines: one network namespace per node, real UDP between them.
+"""
+The graph across machines: one network namespace per node, real UDP between them.
 
 Each node runs on a host of its own (liapq_ros.multihost: a namespace with its own veth
 into one bridge, its own address on 10.231.0.0/24, hostname and /dev/shm), started with
@@ -67,7 +68,7 @@ else:
 
 
 def _udp_exchange(network: VirtualNetwork, sender: str, receivers: list[str], port: int = 47001) -> dict[str, set]:
-    """What each receiver got of 20 unicast ('uc') and 20 multicast ('mc') datagrams from ``sender``."""
+    """Send 20 unicast ('uc') and 20 multicast ('mc') datagrams from ``sender``; say what each receiver got."""
     group = "239.255.0.1"
     procs = {}
     for name in receivers:
