@@ -114,7 +114,7 @@ class HostGraph:
     def start(self) -> "HostGraph":
         if "observer" in self.procs:
             self.procs["observer"].start()
-            self.wait_for(lambda: self.observed("observer"), 30, "the observer to start")
+            self.wait_for(lambda: self.observed("observer"), 30, "the observer to start", coordinator_may_exit=True)
             time.sleep(0.5)
         self.started = time.time()
         for name, proc in self.procs.items():
@@ -139,15 +139,15 @@ class HostGraph:
     def trials_done(self) -> int:
         return int(self.latest("/coordinator/status").get("trials_done", 0))
 
-    def wait_for(self, condition, timeout: float, what: str, interval: float = 0.05):
+    def wait_for(self, condition, timeout: float, what: str, interval: float = 0.05, coordinator_may_exit=False):
+        """Return ``condition()`` once true; fail after ``timeout`` or when the coordinator exits first."""
         deadline = time.monotonic() + timeout
+        coordinator = self.procs["coordinator"]
         while time.monotonic() < deadline:
             value = condition()
             if value:
                 return value
-            coordinator = self.procs.get("coordinator")
-            if coordinator is not None and coordinator.popen is not None and coordinator.poll() is not None \
-                    and what != "the coordinator to exit":
+            if not coordinator_may_exit and coordinator.poll() is not None:
                 raise AssertionError(f"the coordinator exited ({coordinator.returncode}) while waiting for {what}:\n"
                                      + self.log.text())
             time.sleep(interval)
@@ -160,7 +160,8 @@ class HostGraph:
     def wait(self, timeout: float, settle: float = 15.0) -> dict[str, int]:
         """Wait for the coordinator's exit, then (``settle`` s) for the other nodes'; their codes."""
         coordinator = self.procs["coordinator"]
-        self.wait_for(lambda: coordinator.poll() is not None, timeout, "the coordinator to exit")
+        self.wait_for(lambda: coordinator.poll() is not None, timeout, "the coordinator to exit",
+                      coordinator_may_exit=True)
         deadline = time.monotonic() + settle
         nodes = [p for n, p in self.procs.items() if n != "observer"]
         while time.monotonic() < deadline and any(p.running() for p in nodes):
@@ -269,10 +270,6 @@ def summary_rate(summary: dict) -> float:
     return summary["iterations"] / summary["wall_s"]
 
 
-def read_json(path: Path) -> dict:
-    return json.loads(Path(path).read_text())
-
-
 __all__ = ["COORDINATOR_FILE", "DEFAULT_GAME", "GRAPH_HOSTS", "HostGraph", "LineLog", "PAPER_GAME", "ROBOT_FILES",
            "assert_counters_agree", "assert_same_run", "default_commands", "host_env", "in_process_run",
-           "read_json", "skip_unless_multihost_possible", "summary_rate"]
+           "skip_unless_multihost_possible", "summary_rate"]
