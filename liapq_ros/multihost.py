@@ -11,7 +11,7 @@ needed). Needs root, iproute2 and, for faults, iptables. Stdlib only; nothing of
 imported here.
 
     sudo python -m liapq_ros.multihost run                       # the default scenario, one host per node
-    sudo python -m liapq_ros.multihost run --discovery static --loss 0.05 --out /tmp/mh
+    sudo python -m liapq_ros.multihost run --discovery static --loss 0.05 --max-trials 500 --out /tmp/mh
     sudo python -m liapq_ros.multihost cleanup                   # remove what a killed run left
 
 What a user types on each real machine is :func:`machine_commands` (docs/multi_machine.md
@@ -447,14 +447,15 @@ def _cmd_run(args) -> int:
     defaults = [str(p) for p in default_parameter_files()]
     game = [str(Path(f).resolve()) for f in args.params_file] or [defaults[0]]
     robot_files = defaults[1:3] if not args.params_file else None
-    coordinator_files = [defaults[3]] if not args.params_file else []
+    # coordinator.yaml's own max_trials would win over a -p: with a budget, go without it.
+    coordinator_files = [defaults[3]] if not args.params_file and not args.max_trials else []
     out = Path(args.out or tempfile.mkdtemp(prefix="liapq-multihost-")).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    params = [f"output_dir:={out}", *args.coordinator_param]
+    params = [f"output_dir:={out}"] + ([f"max_trials:={args.max_trials}"] if args.max_trials else [])
     commands = machine_commands(game, 2, robot_files=robot_files, coordinator_files=coordinator_files,
                                 coordinator_params=params, learner_params=[f"output_dir:={out}"])
     with VirtualNetwork(multicast=args.discovery == "subnet") as network:
-        env = dict(os.environ)
+        env = {k: v for k, v in os.environ.items() if k not in ("ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY")}
         env.update(discovery_environment(args.discovery, args.domain, network.addresses()))
         if args.loss > 0:
             network.set_loss(args.loss)
@@ -485,8 +486,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     run.add_argument("--loss", type=float, default=0.0, help="packet loss on every host's link, 0-1")
     run.add_argument("--params-file", action="append", default=[], metavar="FILE",
                      help="game file(s) for every node (default: the package's default scenario)")
-    run.add_argument("--coordinator-param", action="append", default=[], metavar="NAME:=VALUE",
-                     help="a -p for the coordinator, e.g. max_trials:=500")
+    run.add_argument("--max-trials", type=int, default=0, metavar="N", help="trial budget (0: to the halt)")
     run.add_argument("--domain", type=int, default=42, help="ROS_DOMAIN_ID (default 42)")
     run.add_argument("--out", metavar="DIR", help="result directory (default: a new temporary one)")
     run.add_argument("--timeout", type=float, default=0.0, help="give up after this many seconds (0: never)")
@@ -498,6 +498,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if not 0.0 <= args.loss <= 1.0:
         parser.exit(2, f"{parser.prog}: error: --loss must be in [0, 1], got {args.loss}\n")
+    if args.max_trials < 0:
+        parser.exit(2, f"{parser.prog}: error: --max-trials must be >= 0, got {args.max_trials}\n")
+    if not 0 <= args.domain <= 232:
+        parser.exit(2, f"{parser.prog}: error: --domain must be in 0-232, got {args.domain}\n")
     return _cmd_run(args)
 
 

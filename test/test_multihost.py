@@ -162,6 +162,25 @@ def test_a_killed_run_leaves_nothing_after_the_next_cleanup(tmp_path):
     assert not any(tag in name for name in _netns_names() | _link_names())
 
 
+def test_the_user_script_runs_the_graph_on_hosts_and_removes_them(tmp_path, tmp_path_factory):
+    skip_unless_multihost_possible()
+    before = _netns_names() | _link_names()
+    out = tmp_path / "out"
+    result = subprocess.run([sys.executable, "-m", "liapq_ros.multihost", "run", "--max-trials", "50", "--loss", "0.05",
+                             "--out", str(out), "--timeout", "120"], capture_output=True, text=True, cwd=REPO,
+                            timeout=200)
+    assert result.returncode == 0, result.stderr[-3000:]
+    printed = __import__("json").loads(result.stdout.strip().splitlines()[-1])
+    assert printed == read_summary(out) and printed["trials"] == 50
+    assert "world: 10.231.0.1" in result.stderr and "packets dropped" in result.stderr
+    local = in_process_run(tmp_path_factory.getbasetemp(), [DEFAULT_GAME, *ROBOT_FILES], ("max_trials=50",))
+    assert_same_run(out, local)
+    assert _netns_names() | _link_names() <= before      # nothing of it is left
+    bad = subprocess.run([sys.executable, "-m", "liapq_ros.multihost", "run", "--loss", "2"], capture_output=True,
+                         text=True, cwd=REPO, timeout=60)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "--loss" in bad.stderr, bad.stderr
+
+
 # ----------------------------------------------------------------------------------------
 # Discovery as users configure it
 # ----------------------------------------------------------------------------------------
