@@ -30,6 +30,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -125,6 +126,7 @@ class VirtualNetwork:
         self.subnet = subnet
         self.multicast = multicast
         self.created = False
+        self._cuts_prepared = False
 
     # -- lifecycle ---------------------------------------------------------------------
     def create(self) -> "VirtualNetwork":
@@ -163,6 +165,7 @@ class VirtualNetwork:
             _run(["ip", "netns", "del", host.netns], check=False)
         _run(["ip", "link", "del", self.bridge], check=False)
         self.created = False
+        self._cuts_prepared = False
 
     def __enter__(self) -> "VirtualNetwork":
         return self.create()
@@ -204,8 +207,20 @@ class VirtualNetwork:
             _run(["bridge", "link", "set", "dev", host.link, "mcast_flood", flag])
         self.multicast = enabled
 
+    #: What iptables says when a chain or rule is not there (an answer, not a failure).
+    _ABSENT = ("No chain/target/match by that name", "does a matching rule exist", "Chain already exists")
+
     def _iptables(self, host: str, *args: str, check: bool = True) -> subprocess.CompletedProcess:
-        return _run(["ip", "netns", "exec", self.hosts[host].netns, "iptables", "-w", *args], check=check)
+        """Run iptables in ``host``; a failure that is not an answer (above) is tried again (a loaded machine)."""
+        argv = ["ip", "netns", "exec", self.hosts[host].netns, "iptables", "-w", *args]
+        for _attempt in range(5):
+            result = _run(argv, check=False)
+            if result.returncode == 0 or any(text in result.stderr for text in self._ABSENT):
+                break
+            time.sleep(0.2)
+        if check and result.returncode != 0:
+            raise MultihostError(f"{shlex.join(argv)} failed ({result.returncode}): {result.stderr.strip()}")
+        return result
 
     def _chain(self, host: str, chain: str, hooks: Sequence[tuple[str, str]], first: bool = False,
                create_only: bool = False) -> None:
@@ -240,40 +255,96 @@ class VirtualNetwork:
                 self._iptables(host, "-A", "LIAPQ_LOSS", "-m", "statistic", "--mode", "random",
                                "--probability", f"{probability:.6f}", "-j", "DROP")
 
+    def _in_every_host(self, scripts: dict[str, str]) -> None:
+        """
+        Run a shell script of iptables commands in each host at the same time; retry failed ones.
+
+        A partition must begin and end on every link at once: one process per host, all
+        started together, so the rules of all hosts change within one process start of each
+        other (not one after the other, a second or more on a loaded machine). Every script
+        must be safe to run twice.
+        """
+        if shutil.which("iptables") is None:
+            raise MultihostError("the 'iptables' command is not installed (Debian: apt-get install -y iptables)")
+        pending = dict(scripts)
+        for _attempt in range(5):
+            procs = {host: subprocess.Popen(["ip", "netns", "exec", self.hosts[host].netns, "sh", "-c", script],
+                                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                     for host, script in pending.items()}
+            failed = {}
+            for host, proc in procs.items():
+                _out, err = proc.communicate()
+                if proc.returncode != 0:
+                    failed[host] = err.strip()
+            pending = {host: pending[host] for host in failed}
+            if not pending:
+                return
+            time.sleep(0.2)
+        raise MultihostError("iptables failed on " + "; ".join(f"{h}: {e}" for h, e in failed.items()))
+
+    def _cut_chain(self, host: str) -> str:
+        """Return the chain, in every host, that holds the partition of ``host`` (empty: not cut)."""
+        return f"LIAPQ_CUT_{list(self.hosts).index(host)}"
+
+    def _prepare_cuts(self) -> None:
+        """Give every host an (empty) partition chain per host, jumped to from its INPUT, once."""
+        if self._cuts_prepared:
+            return
+        lines = []
+        for other in self.hosts:
+            chain = self._cut_chain(other)
+            lines.append(f"{{ iptables -w -n -L {chain} >/dev/null 2>&1 || iptables -w -N {chain}; }}")
+            lines.append(f"{{ iptables -w -C INPUT -i eth0 -j {chain} 2>/dev/null || "
+                         f"iptables -w -A INPUT -i eth0 -j {chain}; }}")
+        self._in_every_host({host: " && ".join(lines) for host in self.hosts})
+        self._cuts_prepared = True
+
     def cut(self, host: str) -> None:
         """
         Partition ``host``: nothing it sends arrives anywhere, nothing arrives at it.
 
         As with a pulled cable its own sends still succeed (an ``OUTPUT`` drop would fail
         them with EPERM): the rules drop what arrives on its link, and what comes from its
-        address on every other host's link.
+        address on every other host's link, all hosts' rules set at the same moment. Each
+        host keeps them in a chain per cut host, which :meth:`heal` empties.
         """
+        self._prepare_cuts()
         address = self.hosts[host].address
+        chain = self._cut_chain(host)
+        scripts = {}
         for name in self.hosts:
-            self._chain(name, "LIAPQ_CUT", [("INPUT", "-i")], create_only=True)
-            rule = ["-j", "DROP"] if name == host else ["-s", address, "-j", "DROP"]
-            if self._iptables(name, "-C", "LIAPQ_CUT", *rule, check=False).returncode != 0:
-                self._iptables(name, "-A", "LIAPQ_CUT", *rule)
+            rule = "-j DROP" if name == host else f"-s {address} -j DROP"
+            scripts[name] = f"iptables -w -F {chain} && iptables -w -A {chain} {rule}"
+        self._in_every_host(scripts)
 
     def heal(self, host: str) -> None:
-        """End the partition of ``host`` (other hosts' partitions stay)."""
-        address = self.hosts[host].address
-        for name in self.hosts:
-            rule = ["-j", "DROP"] if name == host else ["-s", address, "-j", "DROP"]
-            while self._iptables(name, "-D", "LIAPQ_CUT", *rule, check=False).returncode == 0:
-                pass
+        """End the partition of ``host`` on every link at once (other partitions stay); fails if a rule is left."""
+        self._prepare_cuts()
+        chain = self._cut_chain(host)
+        self._in_every_host({name: f"iptables -w -F {chain}" for name in self.hosts})
+        left = [name for name in self.hosts if self.cut_rules(name, host)]
+        if left:
+            raise MultihostError(f"the partition of {host} is still in place on {', '.join(left)}")
+
+    def cut_rules(self, on: str, host: str) -> int:
+        """Count the rules of the partition of ``host`` that host ``on`` holds (0 once healed)."""
+        result = self._iptables(on, "-n", "-L", self._cut_chain(host), check=False)
+        if result.returncode != 0:
+            if "No chain" in result.stderr:
+                return 0
+            raise MultihostError(f"cannot list the partition rules on {on}: {result.stderr.strip()}")
+        return sum(1 for line in result.stdout.splitlines()[2:] if line.split())
 
     def dropped(self, host: str) -> dict[str, int]:
         """Packets dropped so far on ``host`` by the loss rule and the partition rule."""
-        counts = {}
-        for chain, key in (("LIAPQ_LOSS", "loss"), ("LIAPQ_CUT", "cut")):
+        counts = {"loss": 0, "cut": 0}
+        chains = [("LIAPQ_LOSS", "loss")] + [(self._cut_chain(name), "cut") for name in self.hosts]
+        for chain, key in chains:
             result = self._iptables(host, "-n", "-v", "-x", "-L", chain, check=False)
-            total = 0
             for line in result.stdout.splitlines()[2:]:
                 fields = line.split()
                 if len(fields) >= 3 and fields[2] == "DROP":
-                    total += int(fields[0])
-            counts[key] = total
+                    counts[key] += int(fields[0])
         return counts
 
     def count_udp(self, hosts: Iterable[str] | None = None) -> None:

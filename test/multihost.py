@@ -98,10 +98,12 @@ class HostGraph:
     Every node's output (and the observer's JSON lines) lands in :attr:`log`.
     """
 
-    def __init__(self, network: VirtualNetwork, commands: list[MachineCommand], env: dict, observer: bool = True):
+    def __init__(self, network: VirtualNetwork, commands: list[MachineCommand], env: dict, observer: bool = True,
+                 log_path: Path | None = None):
         from liapq_ros.launcher import NodeProcess
 
         self.network = network
+        self.log_path = log_path
         self.log = LineLog()
         self.env = dict(env, PYTHONUNBUFFERED="1")
         pairs = graph_on_hosts(network, commands)
@@ -151,7 +153,8 @@ class HostGraph:
                 raise AssertionError(f"the coordinator exited ({coordinator.returncode}) while waiting for {what}:\n"
                                      + self.log.text())
             time.sleep(interval)
-        raise AssertionError(f"timed out after {timeout} s waiting for {what}:\n" + self.log.text())
+        raise AssertionError(f"timed out after {timeout} s waiting for {what} (every line: {self.log_path}):\n"
+                             + self.log.text())
 
     def wait_trials(self, at_least: int, timeout: float = 120) -> int:
         self.wait_for(lambda: self.trials_done() >= at_least, timeout, f"{at_least} trials")
@@ -174,6 +177,9 @@ class HostGraph:
         stop_all(list(self.procs.values()), sigint_grace=3.0, sigterm_grace=1.5)
         for proc in self.procs.values():
             proc.join_output()
+        if self.log_path is not None:       # every line of every node, for a failure's post-mortem
+            with self.log.lock:
+                Path(self.log_path).write_text("".join(f"{t:.3f} {line}\n" for t, line in self.log.lines))
 
     def counters(self, node: str) -> dict:
         for _, line in reversed(self.log.of(node)):

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from multihost import (COORDINATOR_FILE, DEFAULT_GAME, PAPER_GAME, ROBOT_FILES, HostGraph, assert_counters_agree,
+from multihost import (DEFAULT_GAME, PAPER_GAME, ROBOT_FILES, HostGraph, assert_counters_agree,
                        assert_same_run, default_commands, host_env, in_process_run, relative,
                        skip_unless_multihost_possible, summary_rate)
 from rosgraph_util import REPO, read_summary, require_rclpy
@@ -117,9 +117,12 @@ def test_hosts_talk_through_the_bridge_and_faults_act_on_their_links(network_fac
     network.set_loss(0.0, ["b"])
     # A cut host neither receives nor sends; healed, it does both again.
     network.cut("c")
+    assert [network.cut_rules(name, "c") for name in network.hosts] == [1, 1, 1]
     assert _udp_exchange(network, "a", ["b", "c"]) == {"b": {"uc", "mc"}, "c": set()}
     assert _udp_exchange(network, "c", ["a"]) == {"a": set()}
+    assert network.dropped("c")["cut"] >= 40 and network.dropped("a")["cut"] >= 40     # (emptied by the heal)
     network.heal("c")
+    assert [network.cut_rules(name, "c") for name in network.hosts] == [0, 0, 0]
     assert _udp_exchange(network, "c", ["a"]) == {"a": {"uc", "mc"}}
     network.destroy()
     assert not namespaces & _netns_names()
@@ -184,8 +187,8 @@ def test_the_user_script_runs_the_graph_on_hosts_and_removes_them(tmp_path, tmp_
 # ----------------------------------------------------------------------------------------
 # Discovery as users configure it
 # ----------------------------------------------------------------------------------------
-def _run_graph(network, commands, env, timeout: float) -> tuple[HostGraph, dict]:
-    graph = HostGraph(network, commands, env).start()
+def _run_graph(network, commands, env, timeout: float, log_path: Path | None = None) -> tuple[HostGraph, dict]:
+    graph = HostGraph(network, commands, env, log_path=log_path).start()
     try:
         codes = graph.wait(timeout)
     finally:
@@ -303,31 +306,13 @@ def test_packet_loss_on_every_link_keeps_the_in_process_run(network_factory, tmp
 # Faults: partitions (a host cut off: nothing in, nothing out), then healed
 # ----------------------------------------------------------------------------------------
 DETECTION_BOUND_S = 4.0
-#: The cuts, one after the other in one run: (host, seconds cut off, trials done before).
+#: The cuts, one after the other in one run of the default scenario (~3,000 trials): the
+#: first after 100 trials, each next one as soon as the run went on after the last heal.
 #: The coordinator is cut off for 5 s only: what should happen to a longer partition of
 #: it depends on the dead-coordinator timeout of issue 12 (see docs/multi_machine.md).
-CUTS = (("robot_0", 5.0, 100), ("world", 5.0, 250), ("coordinator", 5.0, 400), ("robot_0", 30.0, 550),
-        ("world", 30.0, 750))
+CUTS = (("robot_0", 5.0), ("world", 5.0), ("coordinator", 5.0), ("robot_0", 30.0), ("world", 30.0))
 #: The default epsilon of Definition 1: V^pi(s0) of the halted run is within it of V*(s0).
 VALUE_BOUND = 0.1
-
-_TINY = {"width": 3, "height": 3, "starts": [0, 0, 2, 0], "goals": [2, 2, 0, 2]}
-
-
-def _tiny_game_file(directory: Path) -> Path:
-    """config/default_game.yaml on a 3 x 3 grid (~1,240 trials, ~3,260 steps to the halt)."""
-    import yaml
-
-    sections = yaml.safe_load(DEFAULT_GAME.read_text())
-    sections["/**"]["ros__parameters"].update(_TINY)
-
-    class NoAliases(yaml.SafeDumper):
-        def ignore_aliases(self, data):
-            return True
-
-    path = directory / "tiny_game.yaml"
-    path.write_text(yaml.dump(sections, Dumper=NoAliases, sort_keys=False))
-    return path
 
 
 #: What each watcher logs when it notices the cut-off host, and when it sees it back.
@@ -346,17 +331,18 @@ _BACK = {
 
 def _cut_and_heal(graph: HostGraph, network: VirtualNetwork, host: str, seconds: float) -> dict:
     """Cut ``host`` off for ``seconds``; check the others notice, pause, do not halt; heal it."""
-    cut = time.time()
+    cut = time.time()                 # noticing is timed from before the rules are set (a bound)
     network.cut(host)
+    in_place = time.time()
     done_at_cut = graph.trials_done()
+    time.sleep(max(0.0, in_place + seconds - time.time()))
+    healed = time.time()
+    network.heal(host)
+    # The times are the nodes' own log stamps: a line read late (a loaded machine) still counts when it was written.
     notices = {}
     for watcher, pattern in _NOTICES[host].items():
         notices[watcher] = graph.wait_for(lambda w=watcher, p=pattern: graph.log.first(w, p, after=cut),
-                                          seconds, f"{watcher} to notice {host} cut off") - cut
-    time.sleep(max(0.0, cut + seconds - time.time()))
-    during = graph.observed("/world/status")
-    healed = time.time()
-    network.heal(host)
+                                          30, f"{watcher} to notice {host} cut off") - cut
     backs = {}
     for watcher, pattern in _BACK[host].items():
         backs[watcher] = graph.wait_for(lambda w=watcher, p=pattern: graph.log.first(w, p, after=healed),
@@ -365,12 +351,15 @@ def _cut_and_heal(graph: HostGraph, network: VirtualNetwork, host: str, seconds:
     halt = graph.log.first("coordinator", r"halt:", after=cut)
     assert halt is None or halt > healed, f"a halt while {host} was cut off"
     if host.startswith("robot_"):
-        # The world (the observer hears it) stepped no more once it paused, and said so.
+        # The world (the observer hears it) stepped no more once it paused, and said so. The
+        # observer's records are read now, not at the heal: under load its lines come late.
         paused_at = cut + notices["world"] + 0.5
-        steps = [int(r["values"]["steps_published"]) for t, r in during if paused_at <= t <= healed]
+        during = [(t, r) for t, r in graph.observed("/world/status") if paused_at <= t <= healed]
+        steps = [int(r["values"]["steps_published"]) for t, r in during]
         assert steps and len(set(steps)) == 1, ("the world stepped while paused", steps)
-        assert all(r["values"]["paused"] == "True" for t, r in during if paused_at <= t <= healed), during[-3:]
+        assert all(r["values"]["paused"] == "True" for t, r in during), during[-3:]
     return {"host": host, "cut_s": seconds, "at_trials": done_at_cut, "noticed_s": notices, "back_s": backs,
+            "setting_s": in_place - cut,
             "healed": healed}
 
 
@@ -378,22 +367,20 @@ def test_hosts_cut_off_for_5_s_and_30_s_are_noticed_and_the_run_goes_on(network_
                                                                         tmp_path_factory):
     """A learner's, the world's (5 s, 30 s) and the coordinator's host (5 s) cut off in turn."""
     network = network_factory(multicast=True)
-    game = _tiny_game_file(tmp_path)
     out = tmp_path / "out"
-    commands = machine_commands([str(game)], 2, robot_files=[relative(f) for f in ROBOT_FILES],
-                                coordinator_files=[relative(COORDINATOR_FILE)],
-                                coordinator_params=[f"output_dir:={out}"], learner_params=[f"output_dir:={out}"])
-    graph = HostGraph(network, commands, host_env("subnet", network)).start()
+    graph = HostGraph(network, default_commands(out), host_env("subnet", network),
+                      log_path=tmp_path / "graph.log").start()
     report = []
     try:
-        for host, seconds, at_trials in CUTS:
-            graph.wait_trials(at_trials, timeout=180)
+        graph.wait_trials(100, timeout=180)
+        for host, seconds in CUTS:
             report.append(_cut_and_heal(graph, network, host, seconds))
         codes = graph.wait(timeout=240)
     finally:
         graph.stop()
     for entry in report:
-        print(f"{entry['host']} cut off {entry['cut_s']:.0f} s after {entry['at_trials']} trials: noticed by "
+        print(f"{entry['host']} cut off {entry['cut_s']:.0f} s after {entry['at_trials']} trials (rules set in "
+              f"{entry['setting_s']:.2f} s): noticed by "
               + ", ".join(f"{w} in {s:.2f} s" for w, s in entry["noticed_s"].items()) + "; back for "
               + ", ".join(f"{w} {s:.2f} s after the heal" for w, s in entry["back_s"].items()))
     assert codes == {"world": 0, "robot_0/learner": 0, "robot_1/learner": 0, "coordinator": 0}, graph.log.text()
@@ -406,7 +393,7 @@ def test_hosts_cut_off_for_5_s_and_30_s_are_noticed_and_the_run_goes_on(network_
     assert summary["halt_reason"] == "all_start_states_solved"
     assert abs(summary["v_pi_start"] - summary["v_star_start"]) <= VALUE_BOUND, summary
     # No process restarted: the pauses change nothing, the run is the in-process one.
-    local = in_process_run(tmp_path_factory.getbasetemp(), [game, *ROBOT_FILES, COORDINATOR_FILE])
+    local = in_process_run(tmp_path_factory.getbasetemp(), [DEFAULT_GAME, *ROBOT_FILES])
     assert_same_run(out, local)
     assert_counters_agree(graph, summary)
     print(f"halted ({summary['halt_reason']}) after {summary['trials']} trials, V^pi(s0) {summary['v_pi_start']:.5f},"
