@@ -25,8 +25,11 @@ def main() -> int:
     from diagnostic_msgs.msg import DiagnosticStatus
     from std_msgs.msg import String
 
+    from liapq_ros.nodes.dds import default_fastdds_profile
     from liapq_ros.nodes.topics import LATCHED_SUB_QOS, MONITOR_QOS
     from liapq_ros.observer import BackgroundNode
+
+    default_fastdds_profile()       # the nodes' participant lease and repair timing, as a node would
 
     lock = threading.Lock()
 
@@ -43,8 +46,11 @@ def main() -> int:
 
     observer = BackgroundNode("multihost_observer")
     topics = ["/world/status", "/coordinator/status", "/robot_0/progress", "/robot_1/progress"]
-    for topic in topics:
-        observer.node.create_subscription(DiagnosticStatus, topic, on_status(topic), MONITOR_QOS)
+    subscriptions = {topic: observer.node.create_subscription(DiagnosticStatus, topic, on_status(topic), MONITOR_QOS)
+                     for topic in topics}
+    # Every 2 s, how many writers each subscription is matched with (a post-mortem aid).
+    observer.node.create_timer(2.0, lambda: emit({"t": time.time(), "topic": "matched", "values": {
+        topic: sub.get_publisher_count() for topic, sub in subscriptions.items()}}))
     observer.node.create_subscription(
         String, "/coordinator/halt", lambda msg: emit({"t": time.time(), "topic": "/coordinator/halt",
                                                        "data": msg.data}), LATCHED_SUB_QOS)
