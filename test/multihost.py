@@ -34,7 +34,8 @@ PAPER_GAME = CONFIG / "paper_p099.yaml"
 
 SUMMARY_KEYS = ("algorithm", "seed", "halted", "halt_reason", "trials", "iterations", "v_star_start", "v_pi_start",
                 "expected_steps_star", "expected_steps_pi", "reach_probability_pi", "known_states", "solved_states",
-                "final_policies_missing")
+                "final_policies_missing", "verification_required", "verification_trials", "verification_failures",
+                "verification_steps", "deployment")
 
 
 def skip_unless_multihost_possible() -> None:
@@ -256,15 +257,22 @@ def assert_same_run(ros_out: Path, local_out: Path) -> dict:
 
 
 def assert_counters_agree(graph: HostGraph, summary: dict) -> dict:
-    """Every node counted the same iterations and trials as trials.csv: nothing lost or repeated."""
+    """
+    Check every node counted the iterations and trials of trials.csv: nothing lost or repeated.
+
+    The learners and the world also count the deployment episodes after the halt of
+    learning (``summary["deployment"]["episodes"]``), which add no learning iterations.
+    """
+    deployed = summary.get("deployment", {}).get("episodes", 0)
     world = graph.counters("world")
     coordinator = graph.counters("coordinator")
     learners = [graph.counters(f"robot_{j}/learner") for j in (0, 1)]
     assert world["iterations"] == coordinator["iterations"] == summary["iterations"], (world, coordinator)
     assert coordinator["trials_done"] == summary["trials"], coordinator
+    assert world["trial"] == coordinator["trial"] == summary["trials"] + deployed, (world, coordinator, deployed)
     for learner in learners:
         assert learner["iterations"] == summary["iterations"], learner
-        assert learner["trials"] == summary["trials"], learner
+        assert learner["trials"] == summary["trials"] + deployed, (learner, deployed)
         assert learner["dropped_malformed"] == 0 and learner["aborted_trials"] == 0, learner
     assert world["dropped_malformed"] == 0 and world["aborted_trials"] == 0, world
     assert coordinator["aborted_trials"] == 0, coordinator
