@@ -26,7 +26,7 @@ from pathlib import Path
 from .core.errors import ParameterError
 from .core.scenario import default_parameter_files, scenario_from_files
 from .domains import LAUNCH_DOMAINS, MAX_DOMAIN_ID, DomainReservation, NoFreeDomain, domain_in_use, reserve_domain
-from .launcher import run_graph
+from .launcher import EXIT_SIGINT, EXIT_SIGTERM, run_graph
 
 
 def choose_domain(domain_id: int | None, environment: dict) -> tuple[int, DomainReservation | None, str]:
@@ -164,14 +164,22 @@ def launch_graph(args) -> int:
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     num_robots = scenario.run.game.num_robots
     print(f"liapq launch: {domain_line}", file=sys.stderr, flush=True)
+    exits: dict[str, int] = {}
+    progress = None
     try:
+        if sys.stderr.isatty() and not args.json:       # a progress line on a terminal only
+            from .launch_progress import LaunchProgress
+
+            progress = LaunchProgress(domain, sys.stderr)
         with tempfile.TemporaryDirectory(prefix="liapq-launch-params-") as scratch:
             last = overrides_file(Path(scratch) / "overrides.yaml", overrides, num_robots,
                                   str(Path(output_dir).resolve()))
             commands = graph_commands([*files, str(last)], num_robots)
             log = sys.stderr if args.json else sys.stdout
-            code = run_graph(commands, env, wait_for="coordinator", stdout=log, stderr=sys.stderr)
+            code = run_graph(commands, env, wait_for="coordinator", stdout=log, stderr=sys.stderr, exits=exits)
     finally:
+        if progress is not None:
+            progress.close()
         if reservation is not None:
             reservation.release()
     play = scenario.coordinator["mode"] == "play"
@@ -188,4 +196,34 @@ def launch_graph(args) -> int:
     elif code == 0:
         print(f"liapq launch: error: the coordinator exited without writing {summary_path}", file=sys.stderr)
         code = 1
+    elif code not in (EXIT_SIGINT, EXIT_SIGTERM):
+        print(f"liapq launch: error: {run_end(exits, output_dir)}", file=sys.stderr)
     return code
+
+
+#: What a node's exit status says (liapq_ros.nodes.runtime, and 128 + N: killed by signal N).
+EXIT_MEANINGS = {1: "a result could not be written, or ROS could not start", 2: "a configuration it refused",
+                 3: "its coordinator was missing for coordinator_timeout"}
+
+
+def run_end(exits: dict[str, int], output_dir) -> str:
+    """Return one line that says which node ended the run before its halt, and why."""
+    import signal
+
+    failed = [(name, code) for name, code in exits.items() if code]
+    if not failed:
+        return "the graph stopped before the halt; no results"
+    parts = []
+    for name, code in failed:
+        if code > 128:
+            try:
+                why = f"killed by {signal.Signals(code - 128).name}"
+            except ValueError:
+                why = f"killed by signal {code - 128}"
+        else:
+            why = EXIT_MEANINGS.get(code, "an error")
+        parts.append(f"{name} exited with status {code} ({why})")
+    text = "; ".join(parts) + " before the halt: no summary.json"
+    if "coordinator" in dict(failed):
+        text += f"; the learners' last tables are in {output_dir} (go on from them with --set resume=true)"
+    return text

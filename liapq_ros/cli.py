@@ -134,10 +134,15 @@ class _Progress:
         if not self.enabled or now - self.last < 0.25:
             return
         self.last = now
-        solved = "/".join(str(r.solved_states) for r in reports)
-        flags = "".join("S" if r.start_state_solved else "." for r in reports)
-        sys.stderr.write(f"\rtrial {referee.trials_recorded:>8}  iterations {referee.iterations:>10}  "
-                         f"solved {solved:>12}  s0 {flags}  {now - self.start:7.1f} s ")
+        import shutil
+
+        from .console import progress_text
+
+        elapsed = now - self.start
+        text = progress_text(referee.trials_recorded, referee.iterations, [r.solved_states for r in reports],
+                             [r.start_state_solved for r in reports], referee.iterations / max(elapsed, 1e-9),
+                             elapsed, shutil.get_terminal_size().columns)
+        sys.stderr.write("\r\x1b[K" + text)
         sys.stderr.flush()
 
     def close(self) -> None:

@@ -80,3 +80,19 @@ def write_team_picture(out_dir, game, learners, title: str) -> None:
     from .picture import team_picture
 
     team_picture(game, most_likely_path(game, learners), Path(out_dir) / "team.png", title)
+
+
+def progress_text(trials: int, iterations: int, solved_states, start_state_solved, steps_per_s: float | None,
+                  elapsed_s: float, width: int | None = None) -> str:
+    """
+    Return the one-line progress of a run (``liapq train``, ``liapq launch``), cut to ``width``.
+
+    Every number says what it is: ``solved states: robot 0 164, robot 1 161`` (states each
+    learner has labeled solved, not a fraction), ``s0 solved by: robot 0`` (Definition 2).
+    """
+    solved = ", ".join(f"robot {j} {n}" for j, n in enumerate(solved_states))
+    by = [f"robot {j}" for j, flag in enumerate(start_state_solved) if flag]
+    rate = "" if steps_per_s is None else f"{steps_per_s:,.0f} steps/s | "
+    text = (f"trials {trials:,} | iterations {iterations:,} | {rate}solved states: {solved} | "
+            f"s0 solved by: {', '.join(by) or 'none'} | {elapsed_s:.1f} s")
+    return text if width is None or len(text) < width else text[:max(0, width - 2)] + "…"

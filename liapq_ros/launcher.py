@@ -26,7 +26,13 @@ Behaviour of :func:`run_graph`:
 * if any other child exits non-zero first, everything is stopped and that
   child's code is returned, with a message naming it;
 * SIGINT/SIGTERM to the launcher stops every child (well within 5 s) and
-  returns 130/143; a ``timeout`` returns 124.
+  returns 130/143; a ``timeout`` returns 124;
+* ``exits`` (a dict, if given) receives the exit status of every child that
+  ended by itself (not stopped by the launcher), so a caller can say who ended
+  the run and how;
+* a *status line* (:class:`StatusLine`, e.g. a progress display on a
+  terminal) stays below the children's lines: it is cleared before each line
+  and drawn again after it.
 
 Negative Popen return codes (killed by signal N) are reported as ``128 + N``,
 the shell convention, so they survive ``sys.exit``.
@@ -52,7 +58,7 @@ from typing import IO, Callable, Iterable, Mapping, Sequence
 
 __all__ = [
     'EXIT_SIGINT', 'EXIT_SIGTERM', 'EXIT_START_FAILED', 'EXIT_TIMEOUT',
-    'NodeProcess',
+    'NodeProcess', 'StatusLine',
     'normalize_returncode', 'run_graph', 'stop_all',
 ]
 
@@ -107,12 +113,62 @@ def _log(message: str, stream: IO[str] | None = None) -> None:
                 f'[launcher] {message}\n')
 
 
-def _write_line(stream: IO[str], line: str) -> None:
-    """Write one whole line atomically with respect to the other pumps."""
-    with _output_lock:
+class StatusLine:
+    """
+    One line at the bottom of a terminal (``stream``), redrawn in place, under the children's lines.
+
+    :meth:`show` replaces its text; every line the launcher writes first clears it and
+    then draws it again, so the children's output scrolls above it. :meth:`close` ends
+    it with a newline. Only one status line is active at a time.
+    """
+
+    active: 'StatusLine | None' = None
+
+    def __init__(self, stream: IO[str]) -> None:
+        self.stream = stream
+        self.text = ''
+
+    def show(self, text: str) -> None:
+        with _output_lock:
+            StatusLine.active = self
+            self.text = text
+            self._draw()
+
+    def _clear(self) -> None:
+        if self.text:
+            self.stream.write('\r\x1b[K')
+
+    def _draw(self) -> None:
         try:
+            self.stream.write('\r\x1b[K' + self.text)
+            self.stream.flush()
+        except (ValueError, OSError):
+            pass
+
+    def close(self) -> None:
+        with _output_lock:
+            if StatusLine.active is self:
+                StatusLine.active = None
+                if self.text:
+                    try:
+                        self.stream.write('\n')
+                        self.stream.flush()
+                    except (ValueError, OSError):
+                        pass
+
+
+def _write_line(stream: IO[str], line: str) -> None:
+    """Write one whole line atomically with respect to the other pumps (below a status line)."""
+    with _output_lock:
+        status = StatusLine.active
+        try:
+            if status is not None:
+                status._clear()
+                status.stream.flush()
             stream.write(line)
             stream.flush()
+            if status is not None:
+                status._draw()
         except (ValueError, OSError):  # closed / broken pipe: drop output
             pass
 
@@ -304,7 +360,8 @@ def run_graph(commands: list[tuple[str, list[str]]],
               sigterm_grace: float = SIGTERM_GRACE_S,
               settle: float = SETTLE_S,
               stdout: IO[str] | None = None,
-              stderr: IO[str] | None = None) -> int:
+              stderr: IO[str] | None = None,
+              exits: dict | None = None) -> int:
     """
     Run a graph of processes until the ``wait_for`` process exits.
 
@@ -317,6 +374,8 @@ def run_graph(commands: list[tuple[str, list[str]]],
         then get ``settle`` seconds to exit on their own (a node that exits
         non-zero then turns a 0 into its code) before they are stopped.
     :param timeout: seconds before giving up (``None``: no limit).
+    :param exits: if given, receives ``name -> exit status`` of every child
+        that exited by itself.
     :returns: exit status of ``wait_for``; or the status of another child
         that exited non-zero first; 124 on timeout; 130/143 when the launcher
         got SIGINT/SIGTERM; 127 if a command could not be started.
@@ -335,6 +394,7 @@ def run_graph(commands: list[tuple[str, list[str]]],
              for name, argv in commands]
     by_name = {p.name: p for p in procs}
     log = stderr
+    exits = {} if exits is None else exits
 
     def shutdown(reason: str, code: int) -> int:
         if any(p.running() for p in procs):
@@ -366,7 +426,8 @@ def run_graph(commands: list[tuple[str, list[str]]],
             if rc is not None:
                 _log(f'{wait_for} exited with code {rc}', log)
                 reported.add(wait_for)
-                rc = _settle(procs, reported, settle, log, rc, caught)
+                exits[wait_for] = rc
+                rc = _settle(procs, reported, settle, log, rc, caught, exits)
                 return shutdown(f'{wait_for} finished', rc)
             for p in procs:
                 if p is target or p.name in reported:
@@ -375,6 +436,7 @@ def run_graph(commands: list[tuple[str, list[str]]],
                 if prc is None:
                     continue
                 reported.add(p.name)
+                exits[p.name] = prc
                 if prc != 0:
                     _log(f'ERROR: node {p.name!r} exited with code {prc} '
                          f'before {wait_for!r}', log)
@@ -389,7 +451,7 @@ def run_graph(commands: list[tuple[str, list[str]]],
 
 
 def _settle(procs: list[NodeProcess], reported: set[str], settle: float, log: IO[str] | None, rc: int,
-            caught: '_SignalCatcher') -> int:
+            caught: '_SignalCatcher', exits: dict) -> int:
     """Give the other nodes ``settle`` seconds to exit by themselves; report their codes."""
     deadline = time.monotonic() + settle
     while time.monotonic() < deadline and caught.signum is None:
@@ -401,6 +463,7 @@ def _settle(procs: list[NodeProcess], reported: set[str], settle: float, log: IO
             continue
         reported.add(p.name)
         prc = p.poll()
+        exits[p.name] = prc
         _log(f'node {p.name!r} exited with code {prc}', log)
         if prc != 0 and rc == 0:
             rc = prc

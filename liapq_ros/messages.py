@@ -20,6 +20,7 @@ from .core.game import NUM_ACTIONS, GridGame
 from .core.protocol import NO_ACTION, NO_STATE, ActionReply, StepObservation, TrialKind, TrialOutcome, TrialReport
 from .lockstep.checks import (HALT_REASONS, MalformedMessage, is_possible_outcome,  # noqa: F401 - re-exported
                               next_observation_problem, start_observation_problem)
+from .lockstep.membership import TrialCommand, halt_text, parse_halt  # noqa: F401 - re-exported
 
 
 def _labelled(msg, label: str, size: int):
@@ -30,11 +31,11 @@ def _labelled(msg, label: str, size: int):
 def step_label(num_robots: int) -> str:
     n = num_robots
     return (f"trial,step,state_xy[{2 * n}],actions[{n}],rewards[{n}],next_state_xy[{2 * n}],"
-            "terminal,trial_end,kind")
+            "terminal,trial_end,kind,world")
 
 
 def step_size(num_robots: int) -> int:
-    return 5 + 6 * num_robots
+    return 6 + 6 * num_robots
 
 
 #: The trial kinds a message may carry (``core.protocol.TrialKind``).
@@ -47,15 +48,15 @@ def _kind(value, name: str = "kind") -> TrialKind:
     return TrialKind(int(value))
 
 
-def encode_step(game: GridGame, obs: StepObservation) -> Float64MultiArray:
-    """``/world/step``: one observation, all fields in one array so it arrives atomically."""
+def encode_step(game: GridGame, obs: StepObservation, world: int = 0) -> Float64MultiArray:
+    """``/world/step``: one observation of world process ``world``, all fields in one array (atomic)."""
     n = game.num_robots
     state_xy = [v for cell in game.decode_state(obs.state) for v in cell]
     next_xy = [v for cell in game.decode_state(obs.next_state) for v in cell]
     actions = game.decode_action(obs.joint_action) if obs.has_transition else (NO_ACTION,) * n
     data = [float(obs.trial), float(obs.step), *map(float, state_xy), *map(float, actions),
             *map(float, obs.rewards), *map(float, next_xy), float(obs.terminal), float(obs.trial_end),
-            float(obs.kind)]
+            float(obs.kind), float(world)]
     return _labelled(Float64MultiArray(data=data), step_label(n), len(data))
 
 
@@ -74,7 +75,8 @@ def _cells(game: GridGame, values: Sequence[float], name: str) -> int:
     return game.encode_state(cells)
 
 
-def decode_step(game: GridGame, msg: Float64MultiArray) -> StepObservation:
+def decode_step(game: GridGame, msg: Float64MultiArray) -> tuple[StepObservation, int]:
+    """Return the observation and the sending world's instance."""
     n = game.num_robots
     data = list(msg.data)
     if len(data) != step_size(n):
@@ -95,6 +97,7 @@ def decode_step(game: GridGame, msg: Float64MultiArray) -> StepObservation:
     terminal = _as_int(data[k], "terminal", 0, 1) == 1
     trial_end = _as_int(data[k + 1], "trial_end", 0, 1) == 1
     kind = _kind(data[k + 2])
+    world = _as_int(data[k + 3], "world", 0, 2**53)
     if all(a == NO_ACTION for a in actions):
         joint_action = NO_ACTION
     elif any(a == NO_ACTION for a in actions):
@@ -103,30 +106,31 @@ def decode_step(game: GridGame, msg: Float64MultiArray) -> StepObservation:
         joint_action = game.encode_action(actions)
     if terminal != game.is_terminal(next_state):
         raise MalformedMessage("terminal flag does not match next_state")
-    return StepObservation(trial, step, state, joint_action, rewards, next_state, terminal, trial_end, kind)
+    return StepObservation(trial, step, state, joint_action, rewards, next_state, terminal, trial_end, kind), world
 
 
-ACTION_LABEL = "trial,step,robot,action,in_solved_state"
+ACTION_LABEL = "trial,step,robot,action,in_solved_state,instance"
 
 
-def encode_action(reply: ActionReply) -> Int64MultiArray:
-    """``/robot_<j>/action``: the learner's action for the observed step."""
-    data = [reply.trial, reply.step, reply.robot, reply.action, int(reply.in_solved_state)]
+def encode_action(reply: ActionReply, instance: int = 0) -> Int64MultiArray:
+    """``/robot_<j>/action``: learner process ``instance``'s action for the observed step."""
+    data = [reply.trial, reply.step, reply.robot, reply.action, int(reply.in_solved_state), instance]
     return _labelled(Int64MultiArray(data=data), ACTION_LABEL, len(data))
 
 
-def decode_action(game: GridGame, msg: Int64MultiArray) -> ActionReply:
+def decode_action(game: GridGame, msg: Int64MultiArray) -> tuple[ActionReply, int]:
+    """Return the action and the sending learner's instance."""
     data = list(msg.data)
-    if len(data) != 5:
-        raise MalformedMessage(f"action has {len(data)} values, expected 5")
-    trial, step, robot, action, solved = data
+    if len(data) != 6:
+        raise MalformedMessage(f"action has {len(data)} values, expected 6")
+    trial, step, robot, action, solved, instance = data
     if not (0 <= robot < game.num_robots):
         raise MalformedMessage(f"robot {robot} is not in [0, {game.num_robots - 1}]")
     if not (0 <= action < NUM_ACTIONS):
         raise MalformedMessage(f"action {action} is not in [0, {NUM_ACTIONS - 1}]")
-    if solved not in (0, 1) or trial < 0 or step < 0:
+    if solved not in (0, 1) or trial < 0 or step < 0 or instance < 0:
         raise MalformedMessage(f"action message {data} has an out-of-range field")
-    return ActionReply(trial, step, robot, action, bool(solved))
+    return ActionReply(trial, step, robot, action, bool(solved)), instance
 
 
 REPORT_LABEL = ("trial,robot,steps,iterations,start_state_solved,proposal,proposal_updates,"
@@ -172,7 +176,7 @@ def new_instance_id() -> int:
     return secrets.randbits(52) | 1
 
 
-LEARNER_HEARTBEAT_LABEL = "robot,instance,started_ns,trials,iterations"
+LEARNER_HEARTBEAT_LABEL = "robot,instance,started_ns,trials,iterations,run"
 
 
 @dataclass(frozen=True)
@@ -182,24 +186,25 @@ class LearnerHeartbeat:
     started_ns: int             # wall clock (ns since the epoch) when the process started
     trials: int
     iterations: int
+    run: int = 0                # the run it belongs to (0: no coordinator's game accepted yet)
 
 
 def encode_learner_heartbeat(beat: LearnerHeartbeat) -> Int64MultiArray:
-    data = [beat.robot, beat.instance, beat.started_ns, beat.trials, beat.iterations]
+    data = [beat.robot, beat.instance, beat.started_ns, beat.trials, beat.iterations, beat.run]
     return _labelled(Int64MultiArray(data=data), LEARNER_HEARTBEAT_LABEL, len(data))
 
 
 def decode_learner_heartbeat(game: GridGame, msg: Int64MultiArray) -> LearnerHeartbeat:
     data = list(msg.data)
-    if len(data) != 5:
-        raise MalformedMessage(f"learner heartbeat has {len(data)} values, expected 5")
-    robot, instance, started, trials, iterations = data
-    if not (0 <= robot < game.num_robots) or instance <= 0 or min(started, trials, iterations) < 0:
+    if len(data) != 6:
+        raise MalformedMessage(f"learner heartbeat has {len(data)} values, expected 6")
+    robot, instance, started, trials, iterations, run = data
+    if not (0 <= robot < game.num_robots) or instance <= 0 or min(started, trials, iterations, run) < 0:
         raise MalformedMessage(f"learner heartbeat {data} has an out-of-range field")
-    return LearnerHeartbeat(robot, instance, started, trials, iterations)
+    return LearnerHeartbeat(robot, instance, started, trials, iterations, run)
 
 
-WORLD_HEARTBEAT_LABEL = "instance,started_ns,trial,step,iterations"
+WORLD_HEARTBEAT_LABEL = "instance,started_ns,trial,step,iterations,run"
 
 
 @dataclass(frozen=True)
@@ -209,93 +214,129 @@ class WorldHeartbeat:
     trial: int
     step: int
     iterations: int
+    run: int = 0                # the run it belongs to (0: no coordinator's game accepted yet)
 
 
 def encode_world_heartbeat(beat: WorldHeartbeat) -> Int64MultiArray:
-    data = [beat.instance, beat.started_ns, beat.trial, beat.step, beat.iterations]
+    data = [beat.instance, beat.started_ns, beat.trial, beat.step, beat.iterations, beat.run]
     return _labelled(Int64MultiArray(data=data), WORLD_HEARTBEAT_LABEL, len(data))
 
 
 def decode_world_heartbeat(msg: Int64MultiArray) -> WorldHeartbeat:
     data = list(msg.data)
-    if len(data) != 5:
-        raise MalformedMessage(f"world heartbeat has {len(data)} values, expected 5")
+    if len(data) != 6:
+        raise MalformedMessage(f"world heartbeat has {len(data)} values, expected 6")
     if data[0] <= 0 or min(data[1:]) < 0:
         raise MalformedMessage(f"world heartbeat {data} has an out-of-range field")
     return WorldHeartbeat(*data)
 
 
-TRIAL_START_LABEL = "trial,start_state,start_state_xy[2n],kind"
+COORDINATOR_HEARTBEAT_LABEL = "run,started_ns,trial,trials_done,iterations"
 
 
-def encode_trial_start(game: GridGame, trial: int, start_state: int, kind: int = TrialKind.LEARN) -> Int64MultiArray:
-    """``/coordinator/trial_start``: the next trial, its start state (index and cells) and its kind."""
-    xy = [v for cell in game.decode_state(start_state) for v in cell]
-    data = [trial, start_state, *xy, int(kind)]
+@dataclass(frozen=True)
+class CoordinatorHeartbeat:
+    run: int
+    started_ns: int
+    trial: int                  # the trial in progress (0: not started)
+    trials_done: int
+    iterations: int
+
+
+def encode_coordinator_heartbeat(beat: CoordinatorHeartbeat) -> Int64MultiArray:
+    data = [beat.run, beat.started_ns, beat.trial, beat.trials_done, beat.iterations]
+    return _labelled(Int64MultiArray(data=data), COORDINATOR_HEARTBEAT_LABEL, len(data))
+
+
+def decode_coordinator_heartbeat(msg: Int64MultiArray) -> CoordinatorHeartbeat:
+    data = list(msg.data)
+    if len(data) != 5:
+        raise MalformedMessage(f"coordinator heartbeat has {len(data)} values, expected 5")
+    if data[0] <= 0 or min(data[1:]) < 0:
+        raise MalformedMessage(f"coordinator heartbeat {data} has an out-of-range field")
+    return CoordinatorHeartbeat(*data)
+
+
+TRIAL_START_LABEL = "trial,start_state,start_state_xy[2n],kind,run,world,learners[n]"
+
+
+def encode_trial_start(game: GridGame, command: TrialCommand) -> Int64MultiArray:
+    """``/coordinator/trial_start``: the next trial, its start state (index and cells), kind, run and processes."""
+    xy = [v for cell in game.decode_state(command.start_state) for v in cell]
+    data = [command.trial, command.start_state, *xy, int(command.kind), command.run, command.world,
+            *command.learners]
     return _labelled(Int64MultiArray(data=data), TRIAL_START_LABEL, len(data))
 
 
-def decode_trial_start(game: GridGame, msg: Int64MultiArray) -> tuple[int, int, TrialKind]:
-    """Return (trial, start state, kind) of a trial command."""
+def decode_trial_start(game: GridGame, msg: Int64MultiArray) -> TrialCommand:
+    """Return the trial command."""
     data = list(msg.data)
-    size = 3 + 2 * game.num_robots
+    n = game.num_robots
+    size = 5 + 3 * n
     if len(data) != size:
         raise MalformedMessage(f"trial start has {len(data)} values, expected {size}")
     trial, state = data[0], data[1]
     if trial < 1 or not (0 <= state < game.num_joint_states):
         raise MalformedMessage(f"trial start {data} is out of range")
-    if _cells(game, [float(v) for v in data[2:-1]], "start_state") != state:
+    if _cells(game, [float(v) for v in data[2:2 + 2 * n]], "start_state") != state:
         raise MalformedMessage(f"trial start {data}: cells do not match the state index")
-    return trial, state, _kind(data[-1])
+    kind = _kind(data[2 + 2 * n])
+    run, world, learners = data[3 + 2 * n], data[4 + 2 * n], tuple(data[5 + 2 * n:])
+    if run <= 0 or min(world, *learners) < 0:
+        raise MalformedMessage(f"trial start {data}: run or process ids out of range")
+    return TrialCommand(trial, state, kind, run, world, learners)
 
 
-TRIAL_OUTCOME_LABEL = "trial,kind,steps,reached_terminal,collisions,discounted_return"
+TRIAL_OUTCOME_LABEL = "trial,kind,steps,reached_terminal,collisions,discounted_return,world"
 
 
-def encode_trial_outcome(outcome: TrialOutcome) -> Float64MultiArray:
-    """``/world/trial_outcome``: how a trial went, as the world saw it (deployment statistics)."""
+def encode_trial_outcome(outcome: TrialOutcome, world: int = 0) -> Float64MultiArray:
+    """``/world/trial_outcome``: how a trial went, as world process ``world`` saw it (deployment statistics)."""
     data = [float(outcome.trial), float(outcome.kind), float(outcome.steps), float(outcome.reached_terminal),
-            float(outcome.collisions), float(outcome.discounted_return)]
+            float(outcome.collisions), float(outcome.discounted_return), float(world)]
     return _labelled(Float64MultiArray(data=data), TRIAL_OUTCOME_LABEL, len(data))
 
 
-def decode_trial_outcome(msg: Float64MultiArray) -> TrialOutcome:
+def decode_trial_outcome(msg: Float64MultiArray) -> tuple[TrialOutcome, int]:
+    """Return the outcome and the sending world's instance."""
     data = list(msg.data)
-    if len(data) != 6:
-        raise MalformedMessage(f"trial outcome has {len(data)} values, expected 6")
+    if len(data) != 7:
+        raise MalformedMessage(f"trial outcome has {len(data)} values, expected 7")
     trial = _as_int(data[0], "trial", 1, 2**53)
     kind = _kind(data[1])
     steps = _as_int(data[2], "steps", 0, 2**53)
     reached = _as_int(data[3], "reached_terminal", 0, 1) == 1
     collisions = _as_int(data[4], "collisions", 0, 2**53)
+    world = _as_int(data[6], "world", 0, 2**53)
     if not math.isfinite(data[5]) or data[5] > 0.0 or collisions > steps:
         raise MalformedMessage(f"trial outcome {data} has an out-of-range field")
-    return TrialOutcome(trial, int(kind), steps, reached, collisions, float(data[5]))
+    return TrialOutcome(trial, int(kind), steps, reached, collisions, float(data[5])), world
 
 
-POLICY_LABEL = "trial,robot,then pairs state,action"
+POLICY_LABEL = "trial,robot,instance,then pairs state,action"
 
 
-def encode_policy(trial: int, robot: int, table: dict[int, int]) -> Int64MultiArray:
-    """``/robot_<j>/policy``: the learner's greedy action in every state it learned in."""
-    data = [trial, robot]
+def encode_policy(trial: int, robot: int, table: dict[int, int], instance: int = 0) -> Int64MultiArray:
+    """``/robot_<j>/policy``: learner process ``instance``'s greedy action in every state it learned in."""
+    data = [trial, robot, instance]
     for state, action in table.items():
         data.append(state)
         data.append(action)
     return _labelled(Int64MultiArray(data=data), POLICY_LABEL, len(data))
 
 
-def decode_policy(game: GridGame, msg: Int64MultiArray) -> tuple[int, int, dict[int, int]]:
+def decode_policy(game: GridGame, msg: Int64MultiArray) -> tuple[int, int, dict[int, int], int]:
+    """Return (trial, robot, table, the sending learner's instance)."""
     data = list(msg.data)
-    if len(data) < 2 or len(data) % 2:
-        raise MalformedMessage(f"policy has {len(data)} values, expected 2 + 2k")
-    trial, robot = data[0], data[1]
-    if not (0 <= robot < game.num_robots) or trial < 0:
-        raise MalformedMessage(f"policy header {data[:2]} is out of range")
+    if len(data) < 3 or len(data) % 2 == 0:
+        raise MalformedMessage(f"policy has {len(data)} values, expected 3 + 2k")
+    trial, robot, instance = data[0], data[1], data[2]
+    if not (0 <= robot < game.num_robots) or trial < 0 or instance < 0:
+        raise MalformedMessage(f"policy header {data[:3]} is out of range")
     table = {}
-    for k in range(2, len(data), 2):
+    for k in range(3, len(data), 2):
         state, action = data[k], data[k + 1]
         if not (0 <= state < game.num_joint_states) or not (0 <= action < NUM_ACTIONS):
             raise MalformedMessage(f"policy entry ({state}, {action}) is out of range")
         table[state] = action
-    return trial, robot, table
+    return trial, robot, table, instance

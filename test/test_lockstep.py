@@ -20,12 +20,15 @@ from liapq_ros.core.parameters import (COORDINATOR, LEARNER, WORLD, budget_from_
 from liapq_ros.core.protocol import ActionReply, TrialReport
 from liapq_ros.core.referee import TrialReferee
 from liapq_ros.lockstep.checks import protocol_parameters_json
-from liapq_ros.lockstep.coordinator import (DUPLICATE_AFTER_S, FINAL_POLICY_TIMEOUT_S, CoordinatorPhase,
-                                            CoordinatorProtocol, Finish, Halt, StartTrial)
+from liapq_ros.lockstep.coordinator import (FINAL_POLICY_TIMEOUT_S, CoordinatorPhase, CoordinatorProtocol, Finish,
+                                            Halt, StartTrial)
 from liapq_ros.lockstep.learner import CLAIM_PERIOD_S, LearnerPhase, LearnerProtocol
+from liapq_ros.lockstep.membership import NOT_TAKEN_AFTER_S, REPLACE_SILENT_AFTER_S, TrialCommand
 from liapq_ros.lockstep.world import RESEND_AFTER_S, WorldPhase, WorldProtocol
 
 TINY = {"width": 3, "height": 3, "starts": [0, 0, 2, 0], "goals": [2, 2, 0, 2], "seed": 1}
+#: The identities of the machines below: the coordinator's run, the world's and the learners' processes.
+RUN, WORLD_ID, LEARNER_IDS = 900, 500, (7, 8)
 
 
 def values_of(role: str, **extra) -> dict:
@@ -42,7 +45,7 @@ class Graph:
         self.learner_values = values_of(LEARNER, **learner_extra)
         self.coordinator_values = values_of(COORDINATOR, **extra)
         self.game = game = game_from_parameters(self.world_values)
-        self.world = WorldProtocol(game, self.world_values)
+        self.world = WorldProtocol(game, self.world_values, instance=WORLD_ID)
         self.learners = [
             LearnerProtocol(game, make_learner(game, learner_config_from_parameters(self.learner_values, j)),
                             self.learner_values, instance=100 + j, started_ns=j, started_at=0.0,
@@ -51,20 +54,21 @@ class Graph:
         referee = TrialReferee(game, self.coordinator_values["algorithm"],
                                budget_from_parameters(self.coordinator_values),
                                verification_trials=self.coordinator_values["verification_trials"])
-        self.coordinator = CoordinatorProtocol(game, referee, self.coordinator_values)
+        self.coordinator = CoordinatorProtocol(game, referee, self.coordinator_values, run=RUN)
         self.queue: deque = deque()
         self.summary = None
         self.now = 0.0
 
     def start(self) -> None:
-        text = protocol_parameters_json(self.coordinator_values)
+        text = protocol_parameters_json(self.coordinator_values, RUN)
         self.world.on_game_parameters(text)
         for learner in self.learners:
             learner.on_game_parameters(text)
         self.coordinator.on_presence([], True, self.now)
+        self.coordinator.on_world_heartbeat(WORLD_ID, self.now, RUN)
         self.now = CLAIM_PERIOD_S
         for j, learner in enumerate(self.learners):
-            self.coordinator.on_learner_heartbeat(j, learner.instance, self.now)
+            self.coordinator.on_learner_heartbeat(j, learner.instance, self.now, RUN)
             self.coordinator_outputs(self.coordinator.on_report(j, learner.hello(True, self.now), learner.instance,
                                                                 self.now))
         self.coordinator_outputs(self.coordinator.on_timer(True, self.now))
@@ -72,7 +76,7 @@ class Graph:
     def coordinator_outputs(self, outputs) -> None:
         for output in outputs:
             if isinstance(output, StartTrial):
-                self.queue.append(("trial_start", output))
+                self.queue.append(("trial_start", self.coordinator.command(output)))
             elif isinstance(output, Halt):
                 self.queue.append(("halt", output.reason))
             elif isinstance(output, Finish):
@@ -100,25 +104,24 @@ class Graph:
             if kind == "trial_start":
                 command = body[0]
                 for j, learner in enumerate(self.learners):
-                    self.learner_answer(j, learner.on_trial_start(command.trial, command.start_state, command.kind))
-                self.observation(self.world.on_trial_start(command.trial, command.start_state, True, self.now,
-                                                           command.kind))
+                    self.learner_answer(j, learner.on_trial_start(command))
+                self.observation(self.world.on_trial_start(command, True, self.now))
             elif kind == "step":
                 for j, learner in enumerate(self.learners):
-                    self.learner_answer(j, learner.on_step(body[0]))
+                    self.learner_answer(j, learner.on_step(body[0], WORLD_ID))
             elif kind == "action":
-                self.observation(self.world.on_action(body[0], body[1], self.now))
+                self.observation(self.world.on_action(body[0], body[1], self.now, 100 + body[0]))
             elif kind == "report":
                 self.coordinator_outputs(self.coordinator.on_report(body[0], body[1], 100 + body[0], self.now))
             elif kind == "policy":
                 j, trial, table = body
-                self.coordinator_outputs(self.coordinator.on_policy(j, trial, j, table, self.now))
+                self.coordinator_outputs(self.coordinator.on_policy(j, trial, j, table, self.now, 100 + j))
             elif kind == "outcome":
-                self.coordinator_outputs(self.coordinator.on_trial_outcome(body[0], self.now))
+                self.coordinator_outputs(self.coordinator.on_trial_outcome(body[0], self.now, WORLD_ID))
             elif kind == "halt":
-                self.world.on_halt(body[0])
+                self.world.on_halt(body[0], RUN)
                 for j, learner in enumerate(self.learners):
-                    if learner.on_halt(body[0]) and not learner.deploying:
+                    if learner.on_halt(body[0], RUN) and not learner.deploying:
                         self.final_policy(j, learner.last_reported_trial)
         raise AssertionError("the run did not end")
 
@@ -173,19 +176,27 @@ def test_the_machines_driven_together_give_the_engines_run(extra):
 
 
 # --------------------------------------------------------------------------------------
+def command(trial: int, start_state: int, kind=None, learners=LEARNER_IDS) -> TrialCommand:
+    """Return a trial command of run RUN for world WORLD_ID and the learners LEARNER_IDS."""
+    from liapq_ros.core.protocol import TrialKind
+
+    return TrialCommand(trial, start_state, TrialKind.LEARN if kind is None else kind, RUN, WORLD_ID, learners)
+
+
+# --------------------------------------------------------------------------------------
 # The world
 # --------------------------------------------------------------------------------------
 def world_with_game():
-    world = WorldProtocol(game_from_parameters(values_of(WORLD)), values_of(WORLD))
+    world = WorldProtocol(game_from_parameters(values_of(WORLD)), values_of(WORLD), instance=WORLD_ID)
     assert world.phase is WorldPhase.WAITING_FOR_GAME
-    world.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR)))
+    world.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR), RUN))
     assert world.phase is WorldPhase.IDLE
     return world
 
 
 def test_the_world_starts_a_commanded_trial_once_every_learner_is_ready():
     world = world_with_game()
-    assert world.on_trial_start(1, world.game.start_state, ready=False, now=0.0) is None
+    assert world.on_trial_start(command(1, world.game.start_state), ready=False, now=0.0) is None
     assert world.phase is WorldPhase.STARTING
     assert world.on_timer(ready=False, all_present=True, now=0.1) is None
     obs = world.on_timer(ready=True, all_present=True, now=0.2)
@@ -195,20 +206,21 @@ def test_the_world_starts_a_commanded_trial_once_every_learner_is_ready():
 
 def test_the_world_takes_one_action_per_robot_for_the_current_step_and_then_steps():
     world = world_with_game()
-    obs = world.on_trial_start(1, world.game.start_state, ready=True, now=0.0)
-    assert world.on_action(0, ActionReply(1, 0, 1, 0, False), now=0.0) is None     # robot 1 on robot 0's topic
-    assert world.on_action(0, ActionReply(1, 5, 0, 0, False), now=0.0) is None     # another step
-    assert world.on_action(0, ActionReply(1, 0, 0, 0, False), now=0.0) is None
-    assert world.on_action(0, ActionReply(1, 0, 0, 1, False), now=0.0) is None     # a second answer
+    obs = world.on_trial_start(command(1, world.game.start_state), ready=True, now=0.0)
+    first = LEARNER_IDS[0]
+    assert world.on_action(0, ActionReply(1, 0, 1, 0, False), now=0.0, instance=first) is None  # robot 1 on 0's topic
+    assert world.on_action(0, ActionReply(1, 5, 0, 0, False), now=0.0, instance=first) is None  # another step
+    assert world.on_action(0, ActionReply(1, 0, 0, 0, False), now=0.0, instance=first) is None
+    assert world.on_action(0, ActionReply(1, 0, 0, 1, False), now=0.0, instance=first) is None  # a second answer
     assert world.drops.out_of_protocol == 3
-    nxt = world.on_action(1, ActionReply(1, 0, 1, 1, False), now=0.0)
+    nxt = world.on_action(1, ActionReply(1, 0, 1, 1, False), now=0.0, instance=LEARNER_IDS[1])
     assert (nxt.trial, nxt.step, nxt.state) == (1, 1, obs.next_state) and nxt.has_transition
     assert world.steps_published == 2
 
 
 def test_the_world_says_an_overdue_observation_again_but_not_while_a_learner_is_missing():
     world = world_with_game()
-    obs = world.on_trial_start(1, world.game.start_state, ready=True, now=10.0)
+    obs = world.on_trial_start(command(1, world.game.start_state), ready=True, now=10.0)
     assert world.on_timer(ready=True, all_present=True, now=10.0 + RESEND_AFTER_S / 2) is None
     assert world.on_timer(ready=False, all_present=False, now=10.0 + 2 * RESEND_AFTER_S) is None
     assert world.on_timer(ready=True, all_present=True, now=10.0 + 2 * RESEND_AFTER_S) == obs
@@ -221,30 +233,64 @@ def test_the_world_says_an_overdue_observation_again_but_not_while_a_learner_is_
 
 def test_the_world_takes_only_the_next_trial_and_a_new_command_aborts_the_trial_in_progress():
     world = world_with_game()
-    world.on_trial_start(1, world.game.start_state, ready=True, now=0.0)
-    assert world.on_trial_start(3, world.game.start_state, ready=True, now=0.0) is None
+    world.on_trial_start(command(1, world.game.start_state), ready=True, now=0.0)
+    assert world.on_trial_start(command(3, world.game.start_state), ready=True, now=0.0) is None
     assert world.drops.out_of_protocol == 1
-    obs = world.on_trial_start(2, world.game.start_state, ready=True, now=0.0)
+    obs = world.on_trial_start(command(2, world.game.start_state), ready=True, now=0.0)
     assert obs.trial == 2 and world.aborted_trials == 1
 
 
 def test_the_world_halts_on_a_known_reason_only():
     world = world_with_game()
-    assert not world.on_halt("please stop") and world.drops.malformed == 1
-    assert world.on_halt("max_trials") and world.phase is WorldPhase.HALTED
-    assert not world.on_halt("max_trials")
+    assert not world.on_halt("please stop", RUN) and world.drops.malformed == 1
+    assert world.on_halt("max_trials", RUN) and world.phase is WorldPhase.HALTED
+    assert not world.on_halt("max_trials", RUN)
 
 
-def test_a_different_game_is_refused_first_and_dropped_later():
-    world = WorldProtocol(game_from_parameters(values_of(WORLD)), values_of(WORLD))
-    other = protocol_parameters_json(values_of(COORDINATOR, width=4))
+def test_a_different_game_is_refused_before_the_run_and_another_coordinator_is_foreign_after():
+    import json
+
+    from liapq_ros.core.parameters import game_signature
+
+    world = WorldProtocol(game_from_parameters(values_of(WORLD)), values_of(WORLD), instance=WORLD_ID)
+    other = protocol_parameters_json(values_of(COORDINATOR, width=4), RUN + 1)
     with pytest.raises(ParameterError, match="width"):
         world.on_game_parameters(other)
     world.on_game_parameters("{not json")
-    assert world.drops.malformed == 1 and not world.game_checked
-    world.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR)))
-    world.on_game_parameters(other)
-    assert world.game_checked and world.drops.out_of_protocol == 1
+    world.on_game_parameters(json.dumps(game_signature(values_of(COORDINATOR))))     # no run id
+    assert world.drops.malformed == 2 and not world.game_checked
+    world.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR), RUN))
+    assert world.game_checked and world.run == RUN
+    world.on_trial_start(command(1, world.game.start_state), ready=True, now=0.0)
+    world.on_game_parameters(other)                                     # joined: another run is foreign
+    assert world.run == RUN and world.drops.foreign == 1 and world.drops.out_of_protocol == 0
+
+
+def test_before_its_first_trial_the_world_follows_the_coordinator_it_heard_last():
+    world = world_with_game()
+    world.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR), RUN + 1))    # a restarted coordinator
+    assert world.run == RUN + 1
+    assert world.on_trial_start(command(1, world.game.start_state), ready=True, now=0.0) is None   # the old run's
+    assert world.drops.foreign == 1
+
+
+def test_the_world_takes_only_its_runs_commands_for_itself_and_actions_of_the_learners_named():
+    world = WorldProtocol(game_from_parameters(values_of(WORLD)), values_of(WORLD), instance=WORLD_ID)
+    s0 = world.game.start_state
+    assert world.on_trial_start(command(1, s0), ready=True, now=0.0) is None     # before the game: kept
+    assert world.on_halt("max_trials", RUN + 1) is False                         # likewise
+    obs = world.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR), RUN), ready=True, now=0.0)
+    assert obs is not None and obs.trial == 1 and not world.halted               # played back: the halt is foreign
+    assert world.drops.foreign == 1
+    other_world = TrialCommand(2, s0, run=RUN, world=WORLD_ID + 1, learners=LEARNER_IDS)
+    assert world.on_trial_start(other_world, ready=True, now=0.0) is None        # the coordinator took another world
+    assert world.phase is WorldPhase.IDLE                                        # this one stops its trial
+    obs = world.on_trial_start(command(3, s0), ready=True, now=0.0)
+    assert world.on_action(0, ActionReply(3, 0, 0, 0, False), now=0.0, instance=99) is None     # not robot 0's
+    assert world.drops.foreign == 2 and world.replies == [None, None]
+    world.on_action(0, ActionReply(3, 0, 0, 0, False), now=0.0, instance=LEARNER_IDS[0])
+    assert world.on_action(1, ActionReply(3, 0, 1, 0, False), now=0.0, instance=LEARNER_IDS[1]).step == 1
+    assert not world.on_halt("max_trials", RUN + 1) and world.on_halt("max_trials", RUN)
 
 
 # --------------------------------------------------------------------------------------
@@ -254,10 +300,10 @@ def ready_learner(robot: int = 0) -> LearnerProtocol:
     values = values_of(LEARNER)
     game = game_from_parameters(values)
     learner = LearnerProtocol(game, make_learner(game, learner_config_from_parameters(values, robot)), values,
-                              instance=7, started_ns=1000, started_at=0.0)
+                              instance=LEARNER_IDS[robot], started_ns=1000, started_at=0.0)
     assert learner.phase is LearnerPhase.JOINING
     assert learner.hello(True, now=CLAIM_PERIOD_S) is None                    # the game is not checked yet
-    learner.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR)))
+    learner.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR), RUN))
     assert learner.hello(True, now=CLAIM_PERIOD_S / 2) is None                # still claiming its robot
     assert learner.hello(False, now=CLAIM_PERIOD_S) is None                   # the peers are not matched
     hello = learner.hello(True, now=CLAIM_PERIOD_S)
@@ -268,32 +314,33 @@ def ready_learner(robot: int = 0) -> LearnerProtocol:
 def test_a_learner_takes_step_0_only_as_commanded_and_keeps_an_early_one():
     learner = ready_learner()
     world = world_with_game()
-    step0 = world.on_trial_start(1, world.game.start_state, ready=True, now=0.0)
-    assert learner.on_step(step0) is None                   # before its command: kept
-    answer = learner.on_trial_start(1, world.game.start_state)
+    step0 = world.on_trial_start(command(1, world.game.start_state), ready=True, now=0.0)
+    assert learner.on_step(step0, WORLD_ID) is None                   # before its command: kept
+    answer = learner.on_trial_start(command(1, world.game.start_state))
     assert isinstance(answer.reply, ActionReply) and answer.reply.trial == 1
     assert learner.phase is LearnerPhase.IN_TRIAL
-    assert learner.on_trial_start(1, world.game.start_state) is None      # not the next command
+    assert learner.on_trial_start(command(1, world.game.start_state)) is None      # not the next command
     assert learner.drops.out_of_protocol == 1
 
 
 def test_a_learner_answers_a_repeat_with_its_cached_reply_and_drops_what_does_not_continue():
     learner = ready_learner()
     world = world_with_game()
-    learner.on_trial_start(1, world.game.start_state)
-    step0 = world.on_trial_start(1, world.game.start_state, ready=True, now=0.0)
-    first = learner.on_step(step0)
-    again = learner.on_step(step0)
+    learner.on_trial_start(command(1, world.game.start_state))
+    step0 = world.on_trial_start(command(1, world.game.start_state), ready=True, now=0.0)
+    first = learner.on_step(step0, WORLD_ID)
+    again = learner.on_step(step0, WORLD_ID)
     assert again.repeated and again.reply == first.reply and learner.resent == 1
     other_action = ActionReply(1, 0, 1, (first.reply.action + 1) % 4, False)
-    nxt = world.on_action(1, other_action, now=0.0)
-    nxt = world.on_action(0, first.reply, now=0.0)
-    answer = learner.on_step(nxt)
+    nxt = world.on_action(1, other_action, now=0.0, instance=LEARNER_IDS[1])
+    nxt = world.on_action(0, first.reply, now=0.0, instance=LEARNER_IDS[0])
+    answer = learner.on_step(nxt, WORLD_ID)
     assert answer is not None and not answer.repeated
     iterations = learner.learner.stats.iterations
-    assert learner.on_step(nxt).repeated and learner.learner.stats.iterations == iterations     # nothing learned twice
+    assert learner.on_step(nxt, WORLD_ID).repeated
+    assert learner.learner.stats.iterations == iterations     # nothing learned twice
     jumped = type(nxt)(**{**nxt.__dict__, "step": nxt.step + 2})
-    assert learner.on_step(jumped) is None and learner.drops.out_of_protocol == 1
+    assert learner.on_step(jumped, WORLD_ID) is None and learner.drops.out_of_protocol == 1
 
 
 def test_a_learner_gives_way_to_an_earlier_one_for_its_robot():
@@ -306,9 +353,76 @@ def test_a_learner_gives_way_to_an_earlier_one_for_its_robot():
 
 def test_a_learner_halts_once():
     learner = ready_learner()
-    assert not learner.on_halt("bye") and learner.drops.malformed == 1
-    assert learner.on_halt("all_start_states_solved") and learner.phase is LearnerPhase.HALTED
-    assert not learner.on_halt("all_start_states_solved")
+    assert not learner.on_halt("bye", RUN) and learner.drops.malformed == 1
+    assert not learner.on_halt("all_start_states_solved", RUN + 1) and learner.drops.foreign == 1
+    assert learner.on_halt("all_start_states_solved", RUN) and learner.phase is LearnerPhase.HALTED
+    assert not learner.on_halt("all_start_states_solved", RUN)
+
+
+def test_a_learner_drops_what_another_run_or_another_world_sends():
+    learner = ready_learner()
+    world = world_with_game()
+    s0 = world.game.start_state
+    assert learner.on_trial_start(TrialCommand(1, s0, run=RUN + 1, world=WORLD_ID, learners=LEARNER_IDS)) is None
+    assert learner.drops.foreign == 1 and learner.last_command is None
+    learner.on_trial_start(command(1, s0))
+    step0 = world.on_trial_start(command(1, s0), ready=True, now=0.0)
+    assert learner.on_step(step0, WORLD_ID + 1) is None                 # step 0 of another world: kept, not taken
+    answer = learner.on_step(step0, WORLD_ID)
+    nxt = world.on_action(0, answer.reply, now=0.0, instance=LEARNER_IDS[0])
+    nxt = world.on_action(1, ActionReply(1, 0, 1, 0, False), now=0.0, instance=LEARNER_IDS[1])
+    iterations = learner.learner.stats.iterations
+    assert learner.on_step(nxt, WORLD_ID + 1) is None and learner.learner.stats.iterations == iterations
+    assert learner.drops.foreign == 2
+    assert learner.on_step(nxt, WORLD_ID) is not None
+
+
+def test_a_new_learner_for_another_robot_in_a_command_costs_the_labels_and_a_stray_one_nothing():
+    learner = ready_learner()
+    s0 = learner.game.start_state
+    learner.learner.solved.update({1, 2, 3})
+    learner.on_trial_start(command(1, s0))
+    learner.trial_open, learner.current_trial = False, 1          # as if trial 1 was played and reported
+    assert learner.learner.num_solved == 3                        # the first command only introduces robot 1
+    learner.on_own_heartbeat(55, learner.started_ns + 5)          # a stray learner for robot 0: it gives way
+    learner.on_trial_start(command(2, s0))
+    assert learner.learner.num_solved == 3                        # the same processes
+    learner.on_trial_start(command(3, s0, learners=(LEARNER_IDS[0], 77)))      # robot 1's learner restarted
+    assert learner.learner.num_solved == 0 and learner.partner_instances == {1: 77}
+
+
+def test_a_learner_the_coordinator_does_not_take_gives_way():
+    learner = ready_learner()
+    s0 = learner.game.start_state
+    taken_other = command(1, s0, learners=(31, LEARNER_IDS[1]))
+    assert learner.on_trial_start(taken_other, now=CLAIM_PERIOD_S + 1.0) is None       # not (yet) taken: waits
+    with pytest.raises(ParameterError, match="robot 0 is controlled by another learner"):
+        learner.on_trial_start(command(2, s0, learners=(31, LEARNER_IDS[1])),
+                               now=CLAIM_PERIOD_S + NOT_TAKEN_AFTER_S + 0.1)
+    joined = ready_learner()
+    joined.on_trial_start(command(1, s0))
+    with pytest.raises(ParameterError, match="took another learner"):
+        joined.on_trial_start(command(2, s0, learners=(31, LEARNER_IDS[1])))
+
+
+def test_the_coordinator_watch_says_a_missing_coordinator_and_times_out():
+    from liapq_ros.lockstep.membership import CoordinatorWatch
+
+    lines = []
+    watch = CoordinatorWatch(30.0, lambda level, text: lines.append((level, text)))
+    watch.on_presence(False, now=0.0)
+    assert not watch.expired(100.0) and lines == []               # never seen: nothing is missing
+    watch.on_presence(True, now=1.0)
+    watch.on_presence(False, now=2.0)
+    assert lines[-1][0] == "warning" and "missing" in lines[-1][1]
+    assert not watch.expired(31.9) and watch.expired(32.0)
+    watch.on_presence(True, now=10.0)
+    assert not watch.expired(100.0) and "back" in lines[-1][1]
+    quiet = CoordinatorWatch(0.0, lambda level, text: lines.append((level, text)))
+    quiet.on_presence(True, now=0.0)
+    count = len(lines)
+    quiet.on_presence(False, now=1.0, halted=True)                # it leaves at the halt: no warning
+    assert len(lines) == count and not quiet.expired(1e9)
 
 
 # --------------------------------------------------------------------------------------
@@ -323,7 +437,7 @@ def running_coordinator(**extra) -> CoordinatorProtocol:
     game = game_from_parameters(values)
     referee = TrialReferee(game, "liapq", budget_from_parameters(values),
                            verification_trials=values["verification_trials"])
-    coordinator = CoordinatorProtocol(game, referee, values)
+    coordinator = CoordinatorProtocol(game, referee, values, run=RUN)
     assert coordinator.phase is CoordinatorPhase.WAITING_FOR_PEERS
     assert coordinator.on_report(0, report(0, 0), 10, now=0.0) == []        # a hello without a heartbeat
     assert coordinator.drops.out_of_protocol == 1
@@ -331,6 +445,8 @@ def running_coordinator(**extra) -> CoordinatorProtocol:
     for j in (0, 1):
         coordinator.on_learner_heartbeat(j, 10 + j, now=0.0)
         coordinator.on_report(j, report(0, j), 10 + j, now=0.0)
+    assert coordinator.on_timer(True, now=0.1) == []                        # no world heard yet
+    coordinator.on_world_heartbeat(5, now=0.0)
     assert coordinator.on_timer(False, now=0.1) == []                       # nobody hears the commands yet
     (start,) = coordinator.on_timer(True, now=0.2)
     assert (start.trial, start.start_state) == (1, game.start_state)
@@ -353,24 +469,56 @@ def test_the_coordinator_decides_after_every_report_and_waits_for_a_missing_peer
 
 def test_a_restarted_learner_aborts_the_trial_in_progress():
     coordinator = running_coordinator()
-    coordinator.on_learner_heartbeat(1, 99, now=1.0)
-    outputs = coordinator.on_report(1, report(0, 1), 99, now=1.0)          # the new process's hello
-    assert outputs == [StartTrial(2, coordinator.game.start_state)] and coordinator.aborted_trials == 1
-    assert coordinator.on_report(1, report(2, 1), 55, now=1.0) == []        # a process that never heartbeat
-    assert coordinator.on_world_heartbeat(5, now=1.0) == []
-    assert coordinator.on_world_heartbeat(6, now=1.0) == [StartTrial(3, coordinator.game.start_state)]
+    s0 = coordinator.game.start_state
+    coordinator.on_presence(["robot_1"], False, now=1.0)                    # robot 1's learner died
+    coordinator.on_learner_heartbeat(1, 99, now=2.0)
+    outputs = coordinator.on_report(1, report(0, 1), 99, now=2.0)          # the new process's hello
+    assert outputs == [StartTrial(2, s0)] and coordinator.aborted_trials == 1
+    assert coordinator.command(outputs[0]) == TrialCommand(2, s0, run=RUN, world=5, learners=(10, 99))
+    coordinator.on_presence([], True, now=2.0)
+    assert coordinator.on_report(1, report(2, 1), 55, now=2.0) == []        # a process that never heartbeat
+    assert coordinator.drops.foreign == 1
+    assert coordinator.on_world_heartbeat(5, now=2.0) == []
+    coordinator.on_presence(["world"], False, now=2.5)                      # the world died
+    assert coordinator.on_world_heartbeat(6, now=3.0) == [StartTrial(3, s0)]
+    coordinator.on_presence([], True, now=3.0)
 
 
-def test_two_learners_heartbeating_for_one_robot_are_refused_after_a_while():
+def test_a_second_process_for_a_peer_is_not_taken_while_the_first_lives():
     coordinator = running_coordinator()
-    for now in (1.0, 1.5, 2.0, 2.5, 3.0, 3.5):
+    s0 = coordinator.game.start_state
+    for now in (1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5):      # both heartbeat: a duplicate learner, a stray world
         coordinator.on_learner_heartbeat(0, 10, now)
         coordinator.on_learner_heartbeat(0, 77, now)
-    coordinator.check_duplicates(now=3.5)       # not yet DUPLICATE_AFTER_S for the newcomer
-    coordinator.on_learner_heartbeat(0, 10, 1.0 + DUPLICATE_AFTER_S + 0.6)
-    coordinator.on_learner_heartbeat(0, 77, 1.0 + DUPLICATE_AFTER_S + 0.6)
-    with pytest.raises(ParameterError, match="robot 0 is claimed by 2 learners"):
-        coordinator.check_duplicates(now=1.0 + DUPLICATE_AFTER_S + 0.7)
+        assert coordinator.on_report(0, report(0, 0), 77, now) == []       # its hello is not taken
+        assert coordinator.on_world_heartbeat(5, now) == [] and coordinator.on_world_heartbeat(6, now) == []
+        assert coordinator.on_timer(True, now) == []
+    assert coordinator.aborted_trials == 0 and coordinator.drops.foreign >= 16
+    assert coordinator.on_report(0, report(1, 0), 77, now=4.6) == []        # nor its report
+    assert coordinator.on_report(0, report(1, 0), 10, now=4.6) == []
+    assert coordinator.on_report(1, report(1, 1), 11, now=4.6) == [StartTrial(2, s0)]
+    # The first world stops heartbeating without its liveliness lost (the stray's keeps the topic alive):
+    # the stray is taken once the first has been silent for REPLACE_SILENT_AFTER_S.
+    assert coordinator.on_world_heartbeat(6, now=5.0) == []
+    assert coordinator.on_world_heartbeat(6, now=4.5 + REPLACE_SILENT_AFTER_S + 0.1) == [StartTrial(3, s0)]
+    assert coordinator.roster.world == 6
+
+
+def test_heartbeats_of_another_run_and_another_coordinator():
+    coordinator = running_coordinator()
+    coordinator.on_learner_heartbeat(0, 33, now=1.0, run=RUN + 1)
+    coordinator.on_report(0, report(0, 0), 33, now=1.0)                     # no heartbeat in this run
+    assert coordinator.roster.learner(0) == 10 and coordinator.drops.foreign == 1
+    coordinator.on_learner_heartbeat(0, 34, now=1.0, run=0)                  # not in any run yet: not counted
+    assert coordinator.drops.foreign == 1
+    coordinator.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR), RUN))         # its own
+    coordinator.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR), RUN + 1))     # after trial 1
+    assert coordinator.drops.foreign == 2
+    values = values_of(COORDINATOR)
+    waiting = CoordinatorProtocol(game_from_parameters(values), TrialReferee(
+        game_from_parameters(values), "liapq", budget_from_parameters(values)), values, run=RUN)
+    with pytest.raises(ParameterError, match=r"ROS_DOMAIN_ID: another coordinator \(run 901\)"):
+        waiting.on_game_parameters(protocol_parameters_json(values, RUN + 1))      # before trial 1: refused
 
 
 def test_the_halt_waits_for_the_final_policies_then_evaluates_what_came():
@@ -378,7 +526,7 @@ def test_the_halt_waits_for_the_final_policies_then_evaluates_what_came():
     coordinator.on_report(0, report(1, 0), 10, now=1.0)
     outputs = coordinator.on_report(1, report(1, 1), 11, now=1.0)
     assert outputs == [Halt("max_trials")] and coordinator.phase is CoordinatorPhase.HALTING
-    assert coordinator.on_policy(0, 1, 0, {}, now=2.0) == []
+    assert coordinator.on_policy(0, 1, 0, {}, now=2.0, instance=10) == []
     assert coordinator.on_timer(True, now=1.0 + FINAL_POLICY_TIMEOUT_S / 2) == []
     (finish,) = coordinator.on_timer(True, now=1.0 + FINAL_POLICY_TIMEOUT_S)
     assert isinstance(finish, Finish) and finish.summary.final_policies_missing == [1]
@@ -402,13 +550,14 @@ def test_learning_over_the_team_is_deployed_then_the_halt_counts_the_episodes():
     outputs = coordinator.on_report(1, report(1, 1), 11, now=1.0)
     s0 = coordinator.game.start_state
     assert outputs == [StartTrial(2, s0, TrialKind.PLAY)] and coordinator.phase is CoordinatorPhase.DEPLOYING
-    assert coordinator.on_trial_outcome(outcome(2, steps=5), now=1.1) == []
+    assert coordinator.on_trial_outcome(outcome(2, steps=5), now=1.1, world=5) == []
     coordinator.on_report(0, report(2, 0), 10, now=1.2)
     assert coordinator.on_report(1, report(2, 1), 11, now=1.2) == [StartTrial(3, s0, TrialKind.PLAY)]
     coordinator.on_report(0, report(3, 0), 10, now=1.3)
     assert coordinator.on_report(1, report(3, 1), 11, now=1.3) == [Halt("max_trials")]
-    assert coordinator.on_policy(0, 1, 0, {}, now=1.4) == [] and coordinator.on_policy(1, 1, 1, {}, now=1.4) == []
-    (finish,) = coordinator.on_trial_outcome(outcome(3, steps=7, reached=False, collisions=2), now=1.5)
+    assert coordinator.on_policy(0, 1, 0, {}, now=1.4, instance=10) == []
+    assert coordinator.on_policy(1, 1, 1, {}, now=1.4, instance=11) == []
+    (finish,) = coordinator.on_trial_outcome(outcome(3, steps=7, reached=False, collisions=2), now=1.5, world=5)
     deployment = finish.summary.deployment
     assert (deployment["episodes"], deployment["successes"], deployment["mean_steps"]) == (2, 1, 5.0)
     assert deployment["collisions_per_episode"] == 1.0 and finish.summary.halt_reason == "max_trials"
@@ -420,11 +569,11 @@ def test_in_mode_play_every_trial_is_an_episode_and_the_result_is_a_play_summary
 
     coordinator = running_coordinator(mode="play", deployment_episodes=1)
     assert coordinator.trial == 1 and coordinator.deploying
-    coordinator.on_trial_outcome(outcome(1), now=1.0)
+    coordinator.on_trial_outcome(outcome(1), now=1.0, world=5)
     coordinator.on_report(0, report(1, 0), 10, now=1.0)
     assert coordinator.on_report(1, report(1, 1), 11, now=1.0) == [Halt("episodes_played")]
-    coordinator.on_policy(0, 0, 0, {}, now=1.1)
-    (finish,) = coordinator.on_policy(1, 0, 1, {}, now=1.1)
+    coordinator.on_policy(0, 0, 0, {}, now=1.1, instance=10)
+    (finish,) = coordinator.on_policy(1, 0, 1, {}, now=1.1, instance=11)
     assert finish.summary is None and finish.play["episodes"] == 1 and finish.play["success_rate"] == 1.0
     assert set(finish.play) >= {"v_pi_start", "reach_probability_pi", "v_star_start", "seed"}
     assert TrialKind.PLAY == 2
@@ -437,10 +586,10 @@ def test_a_learner_takes_a_trial_only_of_the_commanded_kind():
 
     learner = ready_learner()
     game = learner.game
-    start = world_with_game().on_trial_start(1, game.start_state, ready=True, now=0.0)
-    learner.on_trial_start(1, game.start_state, TrialKind.VERIFY)
-    assert learner.on_step(start) is None                    # a learning step 0: not what was commanded
-    answer = learner.on_step(replace(start, kind=TrialKind.VERIFY))
+    start = world_with_game().on_trial_start(command(1, game.start_state), ready=True, now=0.0)
+    learner.on_trial_start(command(1, game.start_state, TrialKind.VERIFY))
+    assert learner.on_step(start, WORLD_ID) is None                    # a learning step 0: not what was commanded
+    answer = learner.on_step(replace(start, kind=TrialKind.VERIFY), WORLD_ID)
     assert answer is not None and answer.reply.action == learner.learner.greedy_action(game.start_state)
 
 
@@ -453,8 +602,8 @@ def test_the_first_deployment_episode_ends_learning_once():
     game = learner.game
     world = world_with_game()
     for trial in (1, 2):
-        learner.on_trial_start(trial, game.start_state, TrialKind.PLAY)
-        start = world.on_trial_start(trial, game.start_state, ready=True, now=0.0, kind=TrialKind.PLAY)
-        assert start.kind == TrialKind.PLAY and learner.on_step(start) is not None
+        learner.on_trial_start(command(trial, game.start_state, TrialKind.PLAY))
+        start = world.on_trial_start(command(trial, game.start_state, TrialKind.PLAY), ready=True, now=0.0)
+        assert start.kind == TrialKind.PLAY and learner.on_step(start, WORLD_ID) is not None
     assert calls == [0] and learner.deploying
     assert world.deploying      # the world switched to its deployment stream at the first episode

@@ -363,3 +363,32 @@ def test_launch_with_enforced_security_fails(tmp_path, liapq, isolated_env):
     assert "refusing to run unprotected" in result.stderr and "Traceback" not in result.stderr
     assert not (tmp_path / "out" / "summary.json").exists()
     assert time.monotonic() - started < 10
+
+
+def _first_lines(command, env, until: str, timeout: float = 20.0) -> str:
+    """Start a node, read its output up to the line containing ``until``, stop it (SIGINT); return all of it."""
+    import signal
+
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    seen = []
+    try:
+        deadline = time.monotonic() + timeout
+        for line in proc.stdout:
+            seen.append(line)
+            if until in line or time.monotonic() > deadline:
+                break
+    finally:
+        proc.send_signal(signal.SIGINT)
+        rest, _ = proc.communicate(timeout=10)
+    assert proc.returncode == 0, "".join(seen) + rest
+    return "".join(seen) + rest
+
+
+def test_a_node_without_a_game_file_says_which_game_it_runs(quick_env):
+    bare = _first_lines(node_command("coordinator"), quick_env, "built-in game")
+    assert "running the built-in game of --help (8 x 8 grid, starts [0, 0, 7, 0], goals [7, 4, 0, 4], seed 0), " \
+           "not the package's default scenario" in bare, bare
+    assert "default_game.yaml" in bare
+    print([line for line in bare.splitlines() if "built-in" in line][0])
+    with_file = _first_lines(node_command("coordinator", "--params-file", GAME), quick_env, "waiting for")
+    assert "waiting for" in with_file and "built-in game" not in with_file, with_file

@@ -6,6 +6,9 @@ graph during a real training run. No node may crash or stall, every
 such message is dropped and counted, and the run is the same as without the injector
 (the in-process engine's run, which the ROS graph reproduces bit for bit).
 
+Among them are messages of another run (another coordinator's run id) and of processes the
+coordinator did not take (another world, another learner instance): dropped as foreign.
+
 What the injector does not send, because the protocol cannot tell it from the real thing
 without authentication (docs/reliability.md): observations that are a possible next
 step of the lock step, well-formed actions or reports for the current step from the right
@@ -71,6 +74,7 @@ def test_injected_bad_messages_are_dropped_and_change_nothing(tmp_path, isolated
     for name, values in counters.items():
         assert values["dropped_malformed"] > 0, (name, values)
         assert values["dropped_out_of_protocol"] > 0, (name, values)
+        assert values["dropped_foreign"] > 0, (name, values)     # another run's, or a process not taken
         assert values.get("aborted_trials", 0) == 0, (name, values)
 
     # The same run as in-process.

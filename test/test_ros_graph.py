@@ -82,7 +82,7 @@ class _Recorder:
         from std_msgs.msg import Bool, Float64MultiArray, Int64MultiArray, String
         from visualization_msgs.msg import MarkerArray
 
-        from liapq_ros.nodes.topics import LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS
+        from liapq_ros.nodes.topics import HEARTBEAT_QOS, LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS
         from liapq_ros.observer import BackgroundNode
 
         self.observer = BackgroundNode("test_recorder")
@@ -94,13 +94,16 @@ class _Recorder:
                   ("/coordinator/trial_start", Int64MultiArray, LATCHED_SUB_QOS),
                   ("/coordinator/halt", String, LATCHED_SUB_QOS),
                   ("/coordinator/game_parameters", String, LATCHED_SUB_QOS),
-                  ("/coordinator/status", DiagnosticStatus, MONITOR_QOS)]
+                  ("/coordinator/status", DiagnosticStatus, MONITOR_QOS),
+                  ("/coordinator/heartbeat", Int64MultiArray, HEARTBEAT_QOS),
+                  ("/world/heartbeat", Int64MultiArray, HEARTBEAT_QOS)]
         for j in range(num_robots):
             topics += [(f"/robot_{j}/action", Int64MultiArray, PROTOCOL_QOS),
                        (f"/robot_{j}/trial_report", Int64MultiArray, PROTOCOL_QOS),
                        (f"/robot_{j}/start_state_solved", Bool, LATCHED_SUB_QOS),
                        (f"/robot_{j}/policy", Int64MultiArray, LATCHED_SUB_QOS),
-                       (f"/robot_{j}/progress", DiagnosticStatus, MONITOR_QOS)]
+                       (f"/robot_{j}/progress", DiagnosticStatus, MONITOR_QOS),
+                       (f"/robot_{j}/heartbeat", Int64MultiArray, HEARTBEAT_QOS)]
         for name, kind, qos in topics:
             self.messages[name] = []
             self.node.create_subscription(kind, name, lambda msg, name=name: self.messages[name].append(msg), qos)
@@ -135,9 +138,22 @@ def test_every_topic_carries_its_documented_messages(tmp_path, graph_env, liapq)
     summary = read_summary(tmp_path)
     steps = m["/world/step"]
     assert steps, "no /world/step message recorded"
-    # /world/step: trial, step, state_xy[4], actions[2], rewards[2], next_state_xy[4], terminal, trial_end, kind
-    assert all(len(s.data) == 17 and s.data[16] in (0.0, 1.0, 2.0, 3.0) for s in steps)
+    # The run: the coordinator's id, in its game parameters and every command; the processes it took.
+    import json
+
+    starts = m["/coordinator/trial_start"]
+    run = json.loads(m["/coordinator/game_parameters"][-1].data)["run"]
+    world = int(m["/world/heartbeat"][-1].data[0])
+    learners = [int(m[f"/robot_{j}/heartbeat"][-1].data[1]) for j in (0, 1)]
+    assert all(list(s.data[7:]) == [run, world, *learners] for s in starts), (run, world, learners)
+    assert all(list(h.data)[-1] == run for h in m["/world/heartbeat"] + m["/robot_0/heartbeat"] if h.data[-1])
+    assert m["/coordinator/heartbeat"] and m["/coordinator/heartbeat"][-1].data[0] == run
+    assert m["/coordinator/heartbeat"][-1].layout.dim[0].label == "run,started_ns,trial,trials_done,iterations"
+    # /world/step: trial, step, state_xy[4], actions[2], rewards[2], next_state_xy[4], terminal, trial_end, kind,
+    # world
+    assert all(len(s.data) == 18 and s.data[16] in (0.0, 1.0, 2.0, 3.0) and s.data[17] == world for s in steps)
     assert steps[0].layout.dim[0].label.startswith("trial,step,state_xy[4],actions[2],rewards[2]")
+    assert steps[0].layout.dim[0].label.endswith(",terminal,trial_end,kind,world")
     by_trial: dict[int, list] = {}
     for s in steps:
         by_trial.setdefault(int(s.data[0]), []).append(list(s.data))
@@ -168,31 +184,32 @@ def test_every_topic_carries_its_documented_messages(tmp_path, graph_env, liapq)
                 assert set(row[8:10]) <= {-0.04, -0.3}   # step or collision reward
         assert sum(r[15] for r in unique) <= 1.0         # at most one observation ends the trial
     assert 0 < transitions <= summary["iterations"]
-    # /robot_j/action: trial, step, robot, action, in_solved_state — one per non-final observation
+    # /robot_j/action: trial, step, robot, action, in_solved_state, instance — one per non-final observation
     for j in (0, 1):
         actions = m[f"/robot_{j}/action"]
-        assert actions and all(len(a.data) == 5 and a.data[2] == j and 0 <= a.data[3] < 4 for a in actions)
+        assert actions and all(len(a.data) == 6 and a.data[2] == j and 0 <= a.data[3] < 4 and a.data[5] == learners[j]
+                               for a in actions)
         reports = [r for r in m[f"/robot_{j}/trial_report"] if r.data[0] > 0]
         seen = sorted({r.data[0] for r in reports})
         assert seen and seen[-1] <= summary["trials"] + summary["deployment"]["episodes"]   # a monitor may lag
-        assert all(len(r.data) == 10 and r.data[1] == j for r in reports)
+        assert all(len(r.data) == 10 and r.data[1] == j and r.data[9] == learners[j] for r in reports)
         assert reports[-1].data[4] == 1                  # start_state_solved at the halt
         assert m[f"/robot_{j}/start_state_solved"][-1].data is True
         assert m[f"/robot_{j}/progress"], "no progress"
         keys = {kv.key for kv in m[f"/robot_{j}/progress"][-1].values}
         assert {"trials", "iterations", "solved_states", "dropped_malformed"} <= keys
         policy = m[f"/robot_{j}/policy"][-1].data
-        assert policy[1] == j and len(policy) % 2 == 0
-    assert m["/coordinator/halt"][-1].data == "all_start_states_solved"
-    starts = m["/coordinator/trial_start"]
-    # trial, start_state, start_state_xy[4], kind; the last ones deploy the team (kind 2, PLAY)
-    assert all(s.data[0] >= 1 and len(s.data) == 7 and s.data[6] in (0, 1, 2, 3) for s in starts)
+        assert policy[1] == j and policy[2] == learners[j] and len(policy) % 2 == 1     # trial, robot, instance, pairs
+    assert json.loads(m["/coordinator/halt"][-1].data) == {"reason": "all_start_states_solved", "run": run}
+    # trial, start_state, start_state_xy[4], kind, run, world, learners[2]; the last ones deploy the team (kind 2)
+    assert all(s.data[0] >= 1 and len(s.data) == 11 and s.data[6] in (0, 1, 2, 3) for s in starts)
     assert starts[-1].data[6] == 2 and list(starts[-1].data[2:6]) == [0, 0, 2, 0]     # from s0 of TINY_GAME
-    # /world/trial_outcome: trial, kind, steps, reached_terminal, collisions, discounted_return
+    # /world/trial_outcome: trial, kind, steps, reached_terminal, collisions, discounted_return, world
     outcomes = {int(o.data[0]): list(o.data) for o in m["/world/trial_outcome"] if o.data[1] == 2.0}
     deployment = summary["deployment"]
     assert len(outcomes) <= deployment["episodes"] and outcomes     # a monitor may join late
-    assert all(len(o) == 6 and o[2] >= 0 and o[3] in (0.0, 1.0) and o[5] <= 0.0 for o in outcomes.values())
+    assert all(len(o) == 7 and o[2] >= 0 and o[3] in (0.0, 1.0) and o[5] <= 0.0 and o[6] == world
+               for o in outcomes.values())
     if len(outcomes) == deployment["episodes"]:
         assert sum(o[3] for o in outcomes.values()) == deployment["successes"]
     markers = m["/world/markers"]

@@ -186,6 +186,9 @@ SCHEMA: tuple[ParameterSpec, ...] = (
                   "learners answer), e.g. 2 to watch a deployed team in RViz", (WORLD,), 0.0, 1e6),
     ParameterSpec("output_dir", "string", "", "Where results are written ('' : nowhere)",
                   (LEARNER, COORDINATOR)),
+    ParameterSpec("coordinator_timeout", "double", 30.0, "Seconds a world or learner waits for a coordinator that "
+                  "went missing (liveliness lost) before it saves what it has and exits with status 3 (0: wait "
+                  "forever)", (WORLD, LEARNER), 0.0, 1e9),
 )
 
 SPECS: dict[str, ParameterSpec] = {spec.name: spec for spec in SCHEMA}

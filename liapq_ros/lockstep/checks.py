@@ -90,10 +90,21 @@ def is_possible_outcome(game: GridGame, state: int, actions: Sequence[int], next
     return False
 
 
-def protocol_parameters_json(values: Mapping[str, Any]) -> str:
-    """Return what the coordinator publishes on ``/coordinator/game_parameters``."""
+def protocol_parameters_json(values: Mapping[str, Any], run: int) -> str:
+    """Return what the coordinator of run ``run`` publishes on ``/coordinator/game_parameters``."""
     return json.dumps(dict(game_signature(values), evaluation_interval=values["evaluation_interval"],
-                           mode=values["mode"]), sort_keys=True)
+                           mode=values["mode"], run=run), sort_keys=True)
+
+
+def parse_game_parameters(text: str) -> dict[str, Any]:
+    """Return the JSON object of ``/coordinator/game_parameters`` (:class:`MalformedMessage` if it is not one)."""
+    try:
+        theirs = json.loads(text)
+    except ValueError:
+        raise MalformedMessage("game parameters are not JSON") from None
+    if not isinstance(theirs, dict):
+        raise MalformedMessage("game parameters are not a JSON object")
+    return theirs
 
 
 def compare_game_parameters(mine: Mapping[str, Any], theirs_json: str, me: str, them: str) -> dict[str, Any]:
@@ -103,12 +114,7 @@ def compare_game_parameters(mine: Mapping[str, Any], theirs_json: str, me: str, 
     :class:`MalformedMessage` for what is not a JSON object; :class:`ParameterError` (the
     node stops with status 2) naming the first parameter that differs.
     """
-    try:
-        theirs = json.loads(theirs_json)
-    except ValueError:
-        raise MalformedMessage("game parameters are not JSON") from None
-    if not isinstance(theirs, dict):
-        raise MalformedMessage("game parameters are not a JSON object")
+    theirs = parse_game_parameters(theirs_json)
     for name, value in game_signature(mine).items():
         if name not in theirs:
             raise ParameterError(name, f"{them} does not publish it; nodes of different versions?")

@@ -13,17 +13,13 @@ from ..core.game import GridGame
 from ..core.protocol import TrialKind, TrialOutcome, TrialReport
 from ..core.referee import (HALT_INTERRUPTED, HALT_MAX_WALL_TIME, HALT_PLAYED, RunSummary, TrialDecision,
                             TrialReferee)
+from .checks import MalformedMessage, parse_game_parameters
 from .drops import Drops
+from .membership import Roster, TrialCommand, drop_foreign, run_of
 from .world import Log, no_log
 
 #: At halt, wait this long for every learner's final policy before evaluating what came.
 FINAL_POLICY_TIMEOUT_S = 30.0
-#: Two processes heartbeating for one robot this long (each within ALIVE_WITHIN_S) are two
-#: learners claiming it; a restarted learner's predecessor stops heartbeating at once.
-DUPLICATE_AFTER_S = 3.0
-ALIVE_WITHIN_S = 1.0
-#: A learner process not heard for this long is forgotten (its instance id).
-FORGET_INSTANCE_AFTER_S = 30.0
 #: The wall-time budget halts a run whose trial never ends this long after it ran out.
 WALL_TIME_GRACE_S = 5.0
 
@@ -68,9 +64,15 @@ class CoordinatorProtocol:
     """
     What the coordinator accepts, decides and commands.
 
-    * A report only from robot j on robot j's topic, from the learner process it knows
+    * The run is this coordinator's: ``run`` is its id, in the game parameters, every
+      command and the halt. Heartbeats of another run, and reports, policies and trial
+      outcomes of processes it did not take (:class:`~.membership.Roster`), are dropped as
+      foreign. Another coordinator heard before trial 1 is refused (:class:`ParameterError`:
+      one domain, one run); later it is foreign.
+    * A report only from robot j on robot j's topic, from the learner process it took
       (``instance``), the first for the trial in progress; a hello only from a process that
-      also heartbeats (a report from an unknown process that heartbeats is its hello).
+      also heartbeats in this run (a report from an unknown process that heartbeats is its
+      hello). A new process takes the place of a known one only once that one has gone.
     * With every report of a trial in and every peer alive: the referee decides (halt, an
       evaluation first, or the next trial); with a peer missing, the decision waits.
     * A peer that comes back as a new process aborts the trial in progress: the next trial
@@ -87,16 +89,15 @@ class CoordinatorProtocol:
     """
 
     def __init__(self, game: GridGame, referee: TrialReferee, values: Mapping[str, Any], drops: Drops | None = None,
-                 log: Log = no_log):
+                 log: Log = no_log, run: int = 1):
         self.game = game
         self.referee = referee
         self.values = values
         self.drops = drops if drops is not None else Drops()
         self.log = log
-        n = game.num_robots
-        self.learner_instance: dict[int, int] = {}     # robot -> the learner process taking part
-        self.beats: list[dict[int, list[float]]] = [{} for _ in range(n)]   # instance -> [first, last] heard
-        self.world_instance: int | None = None
+        self.run = run
+        self.roster = Roster(game.num_robots, run, self.drops, log)
+        self.latest: dict[int, TrialReport] = {}        # robot -> its last report taken (status)
         self.trial = 0                                  # the trial in progress (0: not started)
         self.reports: dict[int, TrialReport] = {}
         self.pending_end = False
@@ -140,44 +141,66 @@ class CoordinatorProtocol:
     # ----------------------------------------------------------------------------------
     def on_presence(self, missing: Sequence[str], all_present: bool, now: float) -> list:
         """Follow the peers' liveliness: ``missing`` were alive and are not any more."""
-        for name in missing:
-            if name not in self.missing:
-                self.log("warning", f"{name} missing (liveliness lost); no halt while it is")
-        for name in self.missing:
-            if name not in missing:
-                self.log("info", f"{name} is back")
+        self.roster.on_lost(missing)
+        if self.halt_reason is None:    # after the halt the peers leave: that is no loss
+            for name in missing:
+                if name not in self.missing:
+                    self.log("warning", f"{name} missing (liveliness lost); no halt while it is")
+            for name in self.missing:
+                if name not in missing:
+                    self.log("info", f"{name} is back")
         self.missing, self.all_present = list(missing), all_present
         if self.pending_end and all_present:
             self.pending_end = False
             return self._end_of_trial(now)
         return []
 
-    def on_learner_heartbeat(self, robot: int, instance: int, now: float) -> None:
-        """Note that learner process ``instance`` of robot ``robot`` is alive."""
-        seen = self.beats[robot].setdefault(instance, [now, now])
-        seen[1] = now
+    def on_game_parameters(self, text: str) -> None:
+        """Hear ``/coordinator/game_parameters``: another coordinator's before trial 1 is refused."""
+        try:
+            run = run_of(parse_game_parameters(text))
+        except MalformedMessage:
+            self.drops.drop_malformed("game parameters")
+            return
+        if run == self.run:
+            return
+        if self.trial == 0 and not self.done:
+            raise ParameterError("ROS_DOMAIN_ID", f"another coordinator (run {run}) is on this ROS domain; one "
+                                                  "domain, one run: give each graph a domain of its own (liapq "
+                                                  "launch takes a free one unless told to share)")
+        drop_foreign(self.drops, self.log, f"the coordinator of run {run}", "game parameters", self.run)
 
-    def on_world_heartbeat(self, instance: int, now: float) -> list:
-        """Follow the world's process: a new one (a restart) aborts the trial in progress."""
-        if self.world_instance is None:
-            self.world_instance = instance
+    def on_learner_heartbeat(self, robot: int, instance: int, now: float, run: int | None = None) -> None:
+        """Note that learner process ``instance`` of robot ``robot`` (in run ``run``) is alive."""
+        self.roster.heard(f"robot_{robot}", instance, self.run if run is None else run, now)
+
+    def on_world_heartbeat(self, instance: int, now: float, run: int | None = None) -> list:
+        """Follow the world's process: the first is taken; a new one once the taken one has gone (a restart)."""
+        roster = self.roster
+        if not roster.heard("world", instance, self.run if run is None else run, now):
             return []
-        if instance == self.world_instance:
+        known = roster.world
+        if known == instance:
+            return []
+        if not roster.may_take("world", instance, now):
+            roster.not_taken("world", instance)
+            return []
+        return self._take_world(instance)
+
+    def _take_world(self, instance: int) -> list:
+        if self.roster.take("world", instance) is None:
             return []
         self.log("warning", f"the world restarted (instance {instance})")
-        self.world_instance = instance
         return self._abort_trial("the world restarted", learner=False)
 
-    def check_duplicates(self, now: float) -> None:
-        """Refuse to run (:class:`ParameterError`) while two learners heartbeat for one robot."""
-        for robot, beats in enumerate(self.beats):
-            for instance in [i for i, (_, last) in beats.items() if now - last > FORGET_INSTANCE_AFTER_S]:
-                del beats[instance]
-            alive = [i for i, (first, last) in beats.items() if now - last < ALIVE_WITHIN_S]
-            if len(alive) >= 2 and all(now - beats[i][0] > DUPLICATE_AFTER_S for i in alive):
-                raise ParameterError("robot_index", f"robot {robot} is claimed by {len(alive)} learners at once "
-                                                    f"(instances {', '.join(map(str, sorted(alive)))}); every "
-                                                    "learner must control a different robot")
+    @property
+    def ready_robots(self) -> list[int]:
+        """Return the robots whose learner process the coordinator has taken."""
+        return [j for j in range(self.game.num_robots) if self.roster.learner(j) is not None]
+
+    def command(self, start: StartTrial) -> TrialCommand:
+        """Return the trial command of ``start``, naming the processes taken for it."""
+        return self.roster.command(start.trial, start.start_state, start.kind)
 
     # ----------------------------------------------------------------------------------
     # Trials
@@ -188,18 +211,21 @@ class CoordinatorProtocol:
             self.drops.drop_out_of_protocol("another robot's report")
             return []
         if report.trial == 0:
-            return self._on_hello(robot, instance)
-        if instance != self.learner_instance.get(robot):
+            return self._on_hello(robot, instance, now)
+        if instance != self.roster.learner(robot):
             # A learner process this coordinator has not heard say hello (its hello was
             # dropped, it came before the heartbeat): if it heartbeats it took over.
-            self.drops.drop_out_of_protocol("an unknown learner process")
-            if robot in self.learner_instance and instance in self.beats[robot]:
-                return self._on_hello(robot, instance)
+            if self.roster.learner(robot) is not None and self.roster.heartbeats(f"robot_{robot}", instance):
+                self.drops.drop_out_of_protocol("a report before its hello")
+                return self._on_hello(robot, instance, now)
+            drop_foreign(self.drops, self.log, f"learner instance {instance} of robot {robot}", "reports",
+                         self.run)
             return []
         if report.trial != self.trial or robot in self.reports or self.halt_reason is not None:
             self.drops.drop_out_of_protocol("not a report of the trial in progress")
             return []
         self.reports[robot] = report
+        self.latest[robot] = report
         if len(self.reports) < self.game.num_robots:
             return []
         if self.all_present:
@@ -208,10 +234,15 @@ class CoordinatorProtocol:
         self.log("info", f"trial {self.trial} is complete; deciding once {', '.join(self.missing)} is back")
         return []
 
-    def on_policy(self, robot: int, trial: int, sender: int, table: dict[int, int], now: float) -> list:
-        """Take a learner's greedy policy (an evaluation checkpoint's, or the final one)."""
+    def on_policy(self, robot: int, trial: int, sender: int, table: dict[int, int], now: float,
+                  instance: int | None = None) -> list:
+        """Take learner process ``instance``'s greedy policy (an evaluation checkpoint's, or the final one)."""
         if sender != robot:
             self.drops.drop_out_of_protocol("another robot's policy")
+            return []
+        if instance is not None and instance != self.roster.learner(robot):
+            drop_foreign(self.drops, self.log, f"learner instance {instance} of robot {robot}", "policies",
+                         self.run)
             return []
         self.policies[robot] = (trial, table)
         outputs = []
@@ -221,8 +252,11 @@ class CoordinatorProtocol:
             outputs += self._try_finish(now)
         return outputs
 
-    def on_trial_outcome(self, outcome: TrialOutcome, now: float) -> list:
-        """Take the world's outcome of a trial (deployment episodes are counted from them)."""
+    def on_trial_outcome(self, outcome: TrialOutcome, now: float, world: int | None = None) -> list:
+        """Take world process ``world``'s outcome of a trial (deployment episodes are counted from them)."""
+        if world is not None and world != self.roster.world:
+            drop_foreign(self.drops, self.log, f"world instance {world}", "trial outcomes", self.run)
+            return []
         if outcome.kind != TrialKind.PLAY or not self.deploying:
             return []           # the learners' reports decide the other trials
         self.outcomes[outcome.trial] = outcome
@@ -235,14 +269,12 @@ class CoordinatorProtocol:
         Start trial 1 when everyone is there, finish a halt, apply the wall-time budget.
 
         ``can_command``: the trial commands reach someone (a subscriber is matched).
-        :class:`ParameterError` when two learners claim one robot.
         """
-        self.check_duplicates(now)
         if self.done:
             return []
         outputs = []
-        if (self.trial == 0 and len(self.learner_instance) == self.game.num_robots and self.all_present
-                and can_command):
+        if (self.trial == 0 and len(self.ready_robots) == self.game.num_robots and self.roster.world is not None
+                and self.all_present and can_command):
             self.start_time = now
             if self.play_mode:
                 self.deploying = True
@@ -267,14 +299,18 @@ class CoordinatorProtocol:
                 "iterations": self.referee.iterations, "aborted_trials": self.aborted_trials,
                 **self.drops.counters()}
 
-    def _on_hello(self, robot: int, instance: int) -> list:
-        known = self.learner_instance.get(robot)
+    def _on_hello(self, robot: int, instance: int, now: float) -> list:
+        peer = f"robot_{robot}"
+        known = self.roster.learner(robot)
         if known == instance:
             return []
-        if instance not in self.beats[robot]:
+        if not self.roster.heartbeats(peer, instance):
             self.drops.drop_out_of_protocol("a hello without a heartbeat")  # its hello comes again
             return []
-        self.learner_instance[robot] = instance
+        if not self.roster.may_take(peer, instance, now):
+            self.roster.not_taken(peer, instance)       # a duplicate: robot j's learner lives
+            return []
+        self.roster.take(peer, instance)
         if known is None:
             self.log("info", f"robot {robot} ready")
             return []

@@ -10,8 +10,9 @@ from ..core.errors import ParameterError
 from ..core.game import GridGame
 from ..core.protocol import NO_STATE, ActionReply, StepObservation, TrialKind, TrialReport
 from .checks import (HALT_REASONS, MalformedMessage, compare_game_parameters, next_observation_problem,
-                     start_observation_problem)
+                     parse_game_parameters, start_observation_problem)
 from .drops import Drops
+from .membership import NOT_TAKEN_AFTER_S, RunMembership, TrialCommand, drop_foreign, run_of
 from .world import Log, no_log
 
 #: A learner listens this long for another learner of its robot before it says "ready".
@@ -44,13 +45,23 @@ class LearnerProtocol:
     """
     What robot j's learner accepts and answers (docs/reliability.md, "Bad messages").
 
+    * The run is the coordinator's whose game it accepted (:class:`~.membership.RunMembership`);
+      trial commands and the halt of another run, and observations of a world the trial's
+      command did not name, are dropped as foreign.
     * Step 0 of a trial only for the trial after the last command read on
-      ``/coordinator/trial_start`` and in the commanded start state; a step 0 before its
-      command waits for it (bounded by :data:`MAX_PENDING`).
+      ``/coordinator/trial_start`` that names this learner, and in the commanded start
+      state, from the commanded world; a step 0 before its command waits for it (bounded
+      by :data:`MAX_PENDING`).
     * Every later step must be the next step of the open trial, start where the previous
       one ended, carry this robot's own action and be a possible outcome of the game.
     * A repeat of the last observation is answered with the cached reply; a different
       observation for the same step is dropped.
+    * The commands name every robot's learner process: a new one for another robot (the
+      coordinator took a restarted learner) makes this learner drop its solved labels, the
+      joint behaviour they were decided against is gone. A command that names another
+      learner for this robot makes this one give way (:class:`ParameterError`) if it had
+      taken part in the run, or if the coordinator has not taken it
+      :data:`~.membership.NOT_TAKEN_AFTER_S` after its hello.
 
     * A trial's kind (``core.protocol.TrialKind``) is the command's, and every observation
       of the trial carries it. The first deployment trial (``PLAY``) ends learning: before
@@ -76,28 +87,37 @@ class LearnerProtocol:
         self.started_at = started_at
         self.drops = drops if drops is not None else Drops()
         self.log = log
+        self.membership = RunMembership(self.drops, log)
+        self.unbound: list = []                     # commands and a halt heard before the game (replayed)
         self.game_checked = False
         self.evaluation_interval = 0
         self.said_hello = False
+        self.hello_at: float | None = None
         self.started = False                       # took an observation
         self.halted = False
         self.current_trial: int | None = None      # trial of the last step 0 taken
+        self.trial_world = 0                       # the world process of the open trial
         self.last_reported_trial = 0               # trial of the last report sent
         self.trial_open = False
         self.last_obs: StepObservation | None = None
         self.last_reply: ActionReply | TrialReport | None = None
         self.last_action = -1
         self.last_in_solved = False
-        self.commanded: dict[int, tuple[int, TrialKind]] = {}       # trial -> (start state, kind)
+        self.commanded: dict[int, tuple[int, TrialKind, int]] = {}  # trial -> (start state, kind, world)
         self.entries: dict[int, int] = {}                           # joint state -> entries in this trial
         self.on_learning_over = on_learning_over
         self.deploying = False
         self.last_command: int | None = None                       # the last trial commanded
-        self.early: dict[tuple[int, int, TrialKind], StepObservation] = {}   # step 0 before its command
-        self.partner_instances: dict[int, int] = {}
+        self.early: dict[tuple[int, int, TrialKind, int], StepObservation] = {}   # step 0 before its command
+        self.partner_instances: dict[int, int] = {}                # robot -> learner process (commands)
         self.dirty = False                          # learned since the last checkpoint
         self.resent = 0
         self.aborted_trials = 0
+
+    @property
+    def run(self) -> int | None:
+        """Return the run this learner belongs to (None before it accepted a coordinator's game)."""
+        return self.membership.run
 
     @property
     def phase(self) -> LearnerPhase:
@@ -113,20 +133,17 @@ class LearnerProtocol:
     # ----------------------------------------------------------------------------------
     # Joining: the game, the robot, the hello
     # ----------------------------------------------------------------------------------
-    def on_game_parameters(self, text: str) -> None:
-        """Check the coordinator's game once and take its evaluation interval."""
+    def on_game_parameters(self, text: str, now: float = 0.0) -> Answer | None:
+        """Check a coordinator's game, belong to its run and take its evaluation interval."""
         try:
-            theirs = compare_game_parameters(self.values, text, f"/robot_{self.robot}/learner", "/coordinator")
+            theirs = parse_game_parameters(text)
+            run = run_of(theirs)
         except MalformedMessage:
             self.drops.drop_malformed("game parameters")
-            return
-        except ParameterError:
-            if self.game_checked:
-                self.drops.drop_out_of_protocol("another game")
-                return
-            raise
-        if self.game_checked:
-            return
+            return None
+        if self.membership.follow(run) != "new":
+            return None
+        theirs = compare_game_parameters(self.values, text, f"/robot_{self.robot}/learner", "/coordinator")
         mode = self.values.get("mode", "train")
         if theirs.get("mode", "train") != mode:
             raise ParameterError("mode", f"/robot_{self.robot}/learner has {mode!r} but /coordinator has "
@@ -134,13 +151,25 @@ class LearnerProtocol:
         interval = theirs.get("evaluation_interval", 0)
         if not isinstance(interval, int) or isinstance(interval, bool) or interval < 0:
             self.drops.drop_malformed("evaluation_interval")
-            return
+            return None
+        self.membership.bind(run)
         self.evaluation_interval = interval
         self.game_checked = True
+        answer = None
+        unbound, self.unbound = self.unbound, []
+        for kind, message in unbound:           # what came before the game: now it can be told
+            if kind == "halt":
+                self.on_halt(*message)
+            else:
+                answer = self.on_trial_start(message, now) or answer
+        return answer
 
-    def on_own_heartbeat(self, instance: int, started_ns: int) -> None:
-        """Refuse to run (:class:`ParameterError`) if an earlier learner heartbeats for this robot."""
+    def on_own_heartbeat(self, instance: int, started_ns: int, run: int = 0) -> None:
+        """Refuse to run (:class:`ParameterError`) if an earlier learner of this run heartbeats for this robot."""
         if instance == self.instance or self.halted:
+            return
+        if run and self.run is not None and run != self.run:
+            drop_foreign(self.drops, self.log, f"learner instance {instance} of run {run}", "heartbeats", self.run)
             return
         # Two live learners for one robot: the one that started later gives way.
         if (started_ns, instance) < (self.started_ns, self.instance):
@@ -148,18 +177,6 @@ class LearnerProtocol:
             raise ParameterError("robot_index", f"robot {self.robot} is already controlled by another learner "
                                                 f"(instance {instance}, started {earlier:.1f} s earlier); every "
                                                 "learner must control a different robot")
-
-    def on_partner_heartbeat(self, robot: int, instance: int) -> int | None:
-        """Follow another robot's learner; return how many labels were dropped if it restarted."""
-        known = self.partner_instances.get(robot)
-        self.partner_instances[robot] = instance
-        if known is None or known == instance or self.halted or not hasattr(self.learner, "forget_labels"):
-            return None
-        # A new process took over (from its checkpoint, or from scratch): the joint behaviour
-        # the labels were decided against is gone.
-        dropped = self.learner.forget_labels()
-        self.log("warning", f"robot {robot}'s learner restarted: {dropped} solved labels dropped")
-        return dropped
 
     def hello(self, matched: bool, now: float) -> TrialReport | None:
         """
@@ -174,6 +191,7 @@ class LearnerProtocol:
         learner = self.learner
         if not self.said_hello:
             self.said_hello = True
+            self.hello_at = now
             config = learner.config
             self.log("info", f"robot {self.robot}: {config.algorithm}, seed {config.seed}, {self.game.width} x "
                              f"{self.game.height}, {self.game.num_robots} robots: ready")
@@ -184,31 +202,73 @@ class LearnerProtocol:
     # ----------------------------------------------------------------------------------
     # The lock step
     # ----------------------------------------------------------------------------------
-    def on_trial_start(self, trial: int, start_state: int, kind: TrialKind = TrialKind.LEARN) -> Answer | None:
-        """Take the coordinator's command for ``trial`` of ``kind``: its step 0 will be accepted."""
+    def on_trial_start(self, command: TrialCommand, now: float = 0.0) -> Answer | None:
+        """Take the coordinator's command: its step 0 will be accepted, if the command names this learner."""
+        ours = self.membership.ours(command.run, "trial commands")
+        if ours is None:
+            self.unbound = self.unbound[-MAX_PENDING:] + [("command", command)]
+            return None
+        if not ours:
+            return None
+        taken = command.learners[self.robot] if self.robot < len(command.learners) else 0
+        if taken != self.instance:
+            self._not_taken(command, taken, now)
+            return None
         # The coordinator numbers trials one after the other (an aborted trial's successor
         # too), and this learner reads every command: anything else is not the coordinator's.
         # A learner that has seen no command yet (a restart) joins at any number.
+        trial = command.trial
         if (self.current_trial is not None and trial <= self.current_trial) or (
                 self.last_command is not None and trial != self.last_command + 1):
             self.drops.drop_out_of_protocol("not the next trial command")
             return None
+        self.membership.joined = True
+        self._follow_partners(command.learners)
         self.last_command = trial
-        self.commanded[trial] = (start_state, TrialKind(kind))
+        kind = TrialKind(command.kind)
+        self.commanded[trial] = (command.start_state, kind, command.world)
         while len(self.commanded) > MAX_PENDING:
             del self.commanded[max(self.commanded)]
             self.drops.drop_out_of_protocol("too many commands")
-        obs = self.early.pop((trial, start_state, TrialKind(kind)), None)
+        obs = self.early.pop((trial, command.start_state, kind, command.world), None)
         if obs is not None and not self.halted:
-            return self._take_start(obs)
+            return self._take_start(obs, command.world)
         return None
 
-    def on_step(self, obs: StepObservation) -> Answer | None:
-        """Answer an observation of the world, or drop it."""
+    def _not_taken(self, command: TrialCommand, taken: int, now: float) -> None:
+        """Give way (:class:`ParameterError`) to the learner a command takes for this robot, if this one is out."""
+        if self.halted:
+            return
+        if self.membership.joined:
+            raise ParameterError("robot_index", f"the coordinator took another learner (instance {taken}) for "
+                                                f"robot {self.robot} from trial {command.trial}; this one "
+                                                f"(instance {self.instance}) leaves the run")
+        if self.hello_at is not None and now - self.hello_at > NOT_TAKEN_AFTER_S:
+            raise ParameterError("robot_index", f"robot {self.robot} is controlled by another learner (instance "
+                                                f"{taken}), which the coordinator took; every learner must "
+                                                "control a different robot")
+
+    def _follow_partners(self, learners: tuple[int, ...]) -> None:
+        """Drop the solved labels when the command names a new process for another robot (a restart)."""
+        for robot, instance in enumerate(learners):
+            if robot == self.robot:
+                continue
+            known = self.partner_instances.get(robot)
+            self.partner_instances[robot] = instance
+            if known is None or known == instance or self.halted or not hasattr(self.learner, "forget_labels"):
+                continue
+            # A new process took over (from its checkpoint, or from scratch): the joint behaviour
+            # the labels were decided against is gone.
+            dropped = self.learner.forget_labels()
+            self.log("warning", f"robot {robot}'s learner restarted (the coordinator took instance {instance}): "
+                                f"{dropped} solved labels dropped")
+
+    def on_step(self, obs: StepObservation, world: int = 0) -> Answer | None:
+        """Answer an observation of world process ``world``, or drop it."""
         if self.halted or not self.game_checked or not self.said_hello:
             return None     # not in the run yet: the coordinator learns of this learner by its hello
         last = self.last_obs
-        if last is not None and obs.trial == last.trial and obs.step == last.step:
+        if last is not None and obs.trial == last.trial and obs.step == last.step and world == self.trial_world:
             if obs == last:
                 # The world did not get our answer (start-up race, restart): say it again.
                 self.resent += 1
@@ -220,7 +280,10 @@ class LearnerProtocol:
                     or (self.current_trial is not None and obs.trial <= self.current_trial)):
                 self.drops.drop_out_of_protocol("not a new trial's step 0")
                 return None
-            return self._take_start(obs)
+            return self._take_start(obs, world)     # kept until its command if it is not the commanded one
+        if world != self.trial_world:
+            drop_foreign(self.drops, self.log, f"world instance {world}", "observations", self.run)
+            return None
         entries = self.entries.get(obs.next_state, 0) + 1
         if not self.trial_open or next_observation_problem(
                 self.game, self.max_trial_steps, obs, last, self.robot, self.last_action,
@@ -230,12 +293,16 @@ class LearnerProtocol:
         self.entries[obs.next_state] = entries
         return self._answer(obs)
 
-    def on_halt(self, reason: str) -> bool:
+    def on_halt(self, reason: str, run: int) -> bool:
         """Take the coordinator's halt; True the first time (the learner then saves and ends)."""
         if reason not in HALT_REASONS:
             self.drops.drop_malformed("unknown halt reason")
             return False
-        if self.halted:
+        ours = self.membership.ours(run, "a halt")
+        if ours is None:
+            self.unbound.append(("halt", (reason, run)))
+            return False
+        if not ours or self.halted:
             return False
         self.halted = True
         stats = self.learner.stats
@@ -253,11 +320,11 @@ class LearnerProtocol:
             **self.drops.counters(), "resent": self.resent, "aborted_trials": self.aborted_trials,
         }
 
-    def _take_start(self, obs: StepObservation) -> Answer | None:
-        if self.commanded.get(obs.trial) != (obs.state, obs.kind):
+    def _take_start(self, obs: StepObservation, world: int) -> Answer | None:
+        if self.commanded.get(obs.trial) != (obs.state, obs.kind, world):
             # Another start than commanded: a fake step 0, or a fake command that the real
             # one will replace. Keep it until a command for it comes (bounded).
-            self.early[(obs.trial, obs.state, TrialKind(obs.kind))] = obs
+            self.early[(obs.trial, obs.state, TrialKind(obs.kind), world)] = obs
             while len(self.early) > MAX_PENDING:
                 del self.early[max(self.early)]
                 self.drops.drop_out_of_protocol("too many early step 0s")
@@ -268,6 +335,7 @@ class LearnerProtocol:
             self.aborted_trials += 1
             self.log("info", f"trial {self.current_trial} aborted; trial {obs.trial} starts")
         self.current_trial = obs.trial
+        self.trial_world = world
         for trial in [t for t in self.commanded if t <= obs.trial]:
             del self.commanded[trial]
         for key in [k for k in self.early if k[0] <= obs.trial]:

@@ -6,12 +6,12 @@ import enum
 import math
 from typing import Any, Callable, Mapping, Sequence
 
-from ..core.errors import ParameterError
 from ..core.game import GridGame
 from ..core.protocol import ActionReply, StepObservation, TrialKind
 from ..core.world import WorldSimulation
-from .checks import HALT_REASONS, MalformedMessage, compare_game_parameters
+from .checks import HALT_REASONS, MalformedMessage, compare_game_parameters, parse_game_parameters
 from .drops import Drops
+from .membership import RunMembership, TrialCommand, drop_foreign, run_of
 
 #: An observation whose answers have not all come after this many seconds is said again.
 RESEND_AFTER_S = 1.0
@@ -37,29 +37,39 @@ class WorldProtocol:
     """
     What the world accepts and sends.
 
+    * The run is the coordinator's whose game it accepted (:class:`~.membership.RunMembership`):
+      trial commands and the halt of another run are dropped as foreign, and so are
+      commands that take another world (this one waits until a command names it).
     * A trial command only for the trial after its last one (any trial once, after a
       restart); a command while a trial is in progress aborts it. The command's kind
       (``core.protocol.TrialKind``) goes with every observation of the trial; the first
       deployment trial switches the world to its deployment stream (``core.deployment``).
     * A trial starts when its command is in, the game is checked and every learner is
       there (``ready``: alive and matched); its step 0 is the first observation.
-    * An action only from robot j on robot j's topic, for the current (trial, step), the
-      first for it; with every action in, the next observation (or the trial's end).
+    * An action only from robot j on robot j's topic, from the learner process the trial's
+      command names for robot j (else foreign), for the current (trial, step), the first
+      for it; with every action in, the next observation (or the trial's end).
     * An observation whose answers are overdue (:data:`RESEND_AFTER_S`) is said again,
       not while a learner is missing (the world pauses).
 
     Each method returns the observation to publish, or None.
     """
 
-    def __init__(self, game: GridGame, values: Mapping[str, Any], drops: Drops | None = None, log: Log = no_log):
+    def __init__(self, game: GridGame, values: Mapping[str, Any], drops: Drops | None = None, log: Log = no_log,
+                 instance: int = 1):
         self.game = game
         self.values = values
+        self.instance = instance
         self.simulation = WorldSimulation(game, values["seed"], values["max_trial_steps"])
         self.drops = drops if drops is not None else Drops()
         self.log = log
+        self.membership = RunMembership(self.drops, log)
         self.game_checked = False
         self.halted = False
-        self.pending_start: tuple[int, int, TrialKind] | None = None
+        self.pending_start: TrialCommand | None = None
+        self.unbound: list = []                 # a command or halt heard before the game (replayed)
+        self.learners: tuple[int, ...] = ()     # the learner processes of the trial in progress
+        self.waiting_to_be_taken = False
         self.deploying = False
         self.observation: StepObservation | None = None
         self.replies: list[ActionReply | None] = [None] * game.num_robots
@@ -68,6 +78,11 @@ class WorldProtocol:
         self.resent = 0
         self.steps_published = 0
         self.aborted_trials = 0
+
+    @property
+    def run(self) -> int | None:
+        """Return the run this world belongs to (None before it accepted a coordinator's game)."""
+        return self.membership.run
 
     @property
     def phase(self) -> WorldPhase:
@@ -82,54 +97,92 @@ class WorldProtocol:
             return WorldPhase.STEPPING
         return WorldPhase.IDLE
 
-    def on_game_parameters(self, text: str) -> None:
-        """Check the coordinator's game once (:class:`ParameterError`: refuse to run)."""
+    def on_game_parameters(self, text: str, ready: bool = False, now: float = 0.0) -> StepObservation | None:
+        """Check a coordinator's game (:class:`ParameterError`: refuse to run) and belong to its run."""
         try:
-            compare_game_parameters(self.values, text, "/world", "/coordinator")
+            theirs = parse_game_parameters(text)
+            run = run_of(theirs)
         except MalformedMessage:
             self.drops.drop_malformed("game parameters")
-            return
-        except ParameterError:
-            if self.game_checked:   # checked at start-up; a different game later is not our coordinator
-                self.drops.drop_out_of_protocol("another game")
-                return
-            raise
+            return None
+        if self.membership.follow(run) != "new":
+            return None
+        compare_game_parameters(self.values, text, "/world", "/coordinator")
+        self.membership.bind(run)
         if not self.game_checked:
             self.game_checked = True
             game = self.game
             self.log("info", f"{game.width} x {game.height} grid, {game.num_robots} robots, "
-                             f"p = {game.success_probability}, seed {self.values['seed']}")
+                             f"p = {game.success_probability}, seed {self.values['seed']}, run {run}")
+        started = None
+        for kind, message in self.unbound:       # what came before the game: now it can be told
+            if kind == "halt":
+                self.on_halt(*message)
+            else:
+                started = self.on_trial_start(message, ready, now) or started
+        self.unbound = []
+        return started
 
-    def on_trial_start(self, trial: int, start_state: int, ready: bool, now: float,
-                       kind: TrialKind = TrialKind.LEARN) -> StepObservation | None:
-        """Take the coordinator's command for ``trial`` of ``kind`` (started at once if ``ready``)."""
+    def on_trial_start(self, command: TrialCommand, ready: bool, now: float) -> StepObservation | None:
+        """Take the coordinator's command (started at once if ``ready``)."""
+        ours = self.membership.ours(command.run, "trial commands")
+        if ours is None:
+            self.unbound = [m for m in self.unbound if m[0] != "command"][-1:] + [("command", command)]
+            return None
+        if not ours:
+            return None
+        if command.world != self.instance:
+            self._not_taken(command)
+            return None
         # Trial numbers come from the coordinator and go up by one, also after an aborted
-        # trial; a world that has not run a trial yet (a restart) joins at any number.
-        current = self.pending_start[0] if self.pending_start is not None else self.simulation.trial
-        if current and trial != current + 1:
+        # trial; a world that has not run a trial yet (a restart), or was not taken for the
+        # last ones, joins at any number.
+        current = self.pending_start.trial if self.pending_start is not None else self.simulation.trial
+        if current and not self.waiting_to_be_taken and command.trial != current + 1:
             self.drops.drop_out_of_protocol("not the next trial")
             return None
         if not self.simulation.trial_over or self.pending_start is not None:
             self.aborted_trials += 1
-            self.log("warning", f"trial {current} aborted by the coordinator; trial {trial} starts")
+            self.log("warning", f"trial {current} aborted by the coordinator; trial {command.trial} starts")
+        if self.waiting_to_be_taken:
+            self.log("info", f"the coordinator takes this world (instance {self.instance}) from trial "
+                             f"{command.trial}")
+            self.waiting_to_be_taken = False
+        self.membership.joined = True
         self.observation = None
-        self.pending_start = (trial, start_state, TrialKind(kind))
+        self.pending_start = command
         return self.try_start(ready, now)
+
+    def _not_taken(self, command: TrialCommand) -> None:
+        """Stand aside: a command for another world (this one is not, or no longer, part of the trials)."""
+        if self.observation is not None and not self.observation.trial_end:
+            self.log("warning", f"the coordinator took world instance {command.world} for trial {command.trial}: "
+                                f"this world (instance {self.instance}) stops trial {self.observation.trial}")
+        elif not self.waiting_to_be_taken:
+            self.log("info", f"the coordinator commands world instance {command.world}; this world (instance "
+                             f"{self.instance}) waits until a command names it")
+        self.waiting_to_be_taken = True
+        self.observation = None
+        self.pending_start = None
 
     def try_start(self, ready: bool, now: float) -> StepObservation | None:
         """Start the commanded trial if the game is checked and every learner is ``ready``."""
         if self.pending_start is None or not self.game_checked or not ready or self.halted:
             return None
-        trial, start_state, kind = self.pending_start
-        self.pending_start = None
-        if kind == TrialKind.PLAY and not self.deploying:
+        command, self.pending_start = self.pending_start, None
+        self.learners = tuple(command.learners)
+        if command.kind == TrialKind.PLAY and not self.deploying:
             self.deploying = True
             self.simulation.begin_deployment(self.values["seed"])
-        return self._next(self.simulation.start_trial(trial, start_state, kind), now)
+        return self._next(self.simulation.start_trial(command.trial, command.start_state, command.kind), now)
 
-    def on_action(self, robot: int, reply: ActionReply, now: float) -> StepObservation | None:
-        """Take robot ``robot``'s action (heard on its topic); the next observation once all are in."""
+    def on_action(self, robot: int, reply: ActionReply, now: float, instance: int = 0) -> StepObservation | None:
+        """Take robot ``robot``'s action (heard on its topic, from learner ``instance``); the next observation."""
         obs = self.observation
+        if obs is not None and robot < len(self.learners) and instance != self.learners[robot]:
+            drop_foreign(self.drops, self.log, f"learner instance {instance} on robot {robot}'s topic", "actions",
+                         self.run)
+            return None
         if (reply.robot != robot or obs is None or obs.trial_end
                 or (reply.trial, reply.step) != (obs.trial, obs.step) or self.replies[robot] is not None):
             self.drops.drop_out_of_protocol("not an answer to the current observation")
@@ -141,6 +194,8 @@ class WorldProtocol:
 
     def on_presence(self, lost: Sequence[int], all_present: bool, ready: bool, now: float) -> StepObservation | None:
         """Follow the learners' liveliness: pause while one is lost, go on when all are back."""
+        if self.halted:
+            return None     # the run is over: learners leaving is expected
         if lost and not self.paused:
             self.log("warning", f"learner of robot {', '.join(map(str, lost))} missing (liveliness lost): paused")
         elif not lost and self.paused:
@@ -164,12 +219,16 @@ class WorldProtocol:
             return obs
         return None
 
-    def on_halt(self, reason: str) -> bool:
+    def on_halt(self, reason: str, run: int) -> bool:
         """Take the coordinator's halt; True the first time (the world then ends)."""
         if reason not in HALT_REASONS:
             self.drops.drop_malformed("unknown halt reason")
             return False
-        if self.halted:
+        ours = self.membership.ours(run, "a halt")
+        if ours is None:
+            self.unbound.append(("halt", (reason, run)))
+            return False
+        if not ours or self.halted:
             return False
         self.log("info", f"halt ({reason}) after {self.simulation.trial} trials, {self.simulation.iterations} steps")
         self.observation = None

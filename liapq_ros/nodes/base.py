@@ -1,4 +1,4 @@
-"""What the three nodes share: identity, the end (done, exit code), drops, status, shutdown."""
+"""What the three nodes share: identity, the end (done, exit code), drops, status, the coordinator, shutdown."""
 
 from __future__ import annotations
 
@@ -7,15 +7,21 @@ import time
 from typing import Any, Callable
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from std_msgs.msg import Int64MultiArray
 
-from ..core.errors import ParameterError
+from ..core.errors import OutputWriteError, ParameterError
 from ..lockstep.checks import MalformedMessage
 from ..lockstep.drops import Drops
-from ..messages import new_instance_id
-from .runtime import EXIT_BAD_PARAMETER, EXIT_OK, GuardedNode, exit_log, refuse
+from ..lockstep.membership import CoordinatorWatch
+from ..messages import decode_coordinator_heartbeat, new_instance_id
+from .peers import PeerPresence
+from .runtime import EXIT_BAD_PARAMETER, EXIT_COORDINATOR_LOST, EXIT_ERROR, EXIT_OK, GuardedNode, exit_log, refuse
+from .topics import COORDINATOR_HEARTBEAT_TOPIC
 
 #: Status and progress topics are published this often (and at once on a change).
 STATUS_PERIOD_S = 1.0
+#: How often a world or learner looks whether a missing coordinator's time is up.
+COORDINATOR_CHECK_PERIOD_S = 0.5
 
 
 class ProtocolNode(GuardedNode):
@@ -36,6 +42,7 @@ class ProtocolNode(GuardedNode):
         self.started_at = time.monotonic()
         self.done = False
         self.exit_code = EXIT_OK
+        self.write_failed = False
         self.drops = Drops()
 
     def log(self, level: str, text: str) -> None:
@@ -59,12 +66,64 @@ class ProtocolNode(GuardedNode):
             return None
 
     def guard(self, event: Callable, *args) -> Any:
-        """Return ``event(*args)``; a :class:`ParameterError` it raises ends the node with status 2."""
+        """
+        Return ``event(*args)``; end the node on what it raises that is the user's to fix.
+
+        A :class:`ParameterError` ends it with status 2, an :class:`OutputWriteError` (a
+        full disk, a read-only file system) with status 1; both print one line, no traceback.
+        """
         try:
             return event(*args)
         except ParameterError as exc:
             refuse(self, exc)
-            return None
+        except OutputWriteError as exc:
+            self.fail_to_write(exc)
+        return None
+
+    def fail_to_write(self, error: OutputWriteError) -> None:
+        """End the node on a result file it cannot write: one line naming the file and errno, status 1."""
+        import sys
+
+        if not self.write_failed:
+            print(f"[{self.get_fully_qualified_name()}] error: {error}", file=sys.stderr, flush=True)
+        self.write_failed = True
+        self.exit_code = EXIT_ERROR
+        self.done = True
+
+    def watch_coordinator(self, timeout_s: float, halted: Callable[[], bool]) -> None:
+        """
+        Follow the coordinator's heartbeat liveliness (``/coordinator/heartbeat``).
+
+        A missing coordinator is logged (within one lease of its death) and, once it has been
+        missing for ``timeout_s`` (0: never), ends the node with status 3; ``halted()`` says
+        the run is over (its coordinator leaving then is no loss).
+        """
+        self.coordinator_watch = CoordinatorWatch(timeout_s, self.log)
+        self._run_over = halted
+        self.coordinator = PeerPresence(self, Int64MultiArray, COORDINATOR_HEARTBEAT_TOPIC,
+                                        lambda msg: self.decoded(decode_coordinator_heartbeat, msg),
+                                        self._on_coordinator_presence)
+        self.create_timer(COORDINATOR_CHECK_PERIOD_S, self._check_coordinator)
+
+    def _on_coordinator_presence(self, peer: PeerPresence) -> None:
+        self.coordinator_watch.on_presence(peer.present, time.monotonic(), self._run_over())
+        self.publish_monitoring()
+
+    def publish_monitoring(self) -> None:
+        """Publish the node's status or progress now (a peer went missing or came back)."""
+
+    def _check_coordinator(self) -> None:
+        watch = self.coordinator_watch
+        if not self.done and not self._run_over() and watch.expired(time.monotonic()):
+            self.log("error", f"the coordinator has been missing for {watch.timeout_s:g} s (coordinator_timeout): "
+                              f"exiting with status {EXIT_COORDINATOR_LOST}")
+            self.exit_code = EXIT_COORDINATOR_LOST
+            self.done = True
+
+    @property
+    def coordinator_missing(self) -> bool:
+        """Tell whether the coordinator was alive and is not any more."""
+        return self.coordinator.lost
 
     def counters(self) -> dict:
         """Return the node's numbers for its status topic and its exit log."""
@@ -83,6 +142,9 @@ class ProtocolNode(GuardedNode):
 
     def shutdown_hook(self) -> None:
         """End the node: :meth:`on_shutdown`, then the ``counters {...}`` exit line."""
-        self.on_shutdown()
+        try:
+            self.on_shutdown()
+        except OutputWriteError as exc:         # the last checkpoint cannot be written: say so, status 1
+            self.fail_to_write(exc)
         if self.exit_code != EXIT_BAD_PARAMETER:
             exit_log(self, "counters " + json.dumps(self.counters()))

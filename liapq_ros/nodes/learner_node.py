@@ -13,31 +13,25 @@ the team (the first ``PLAY`` trial) it saves its tables and publishes its final 
 first. In ``mode: play`` it loads ``robot_<j>_tables.npz`` from ``tables_dir`` (or
 ``output_dir``) and only plays. What it accepts and answers is
 :class:`liapq_ros.lockstep.LearnerProtocol` (docs/reliability.md); this node carries the
-messages and keeps the tables.
+messages; :class:`~.learner_tables.LearnerTables` keeps the tables.
 """
 
 from __future__ import annotations
 
-import json
-import re
 import time
-from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.duration import Duration
 from std_msgs.msg import Bool, Float64MultiArray, Int64MultiArray, String
 
-from ..core.errors import ParameterError
-from ..core.learner import LabeledAdaptivePlayQLearner, make_learner
-from ..core.parameters import (LEARNER, game_from_parameters, game_signature, learner_config_from_parameters,
-                               robot_index_of)
+from ..core.learner import make_learner
+from ..core.parameters import LEARNER, game_from_parameters, learner_config_from_parameters, robot_index_of
 from ..core.protocol import ActionReply
-from ..core.results import learner_table_path
-from ..core.tables import load_learner, remove_stale_temporaries, restore_learner, save_learner
 from ..lockstep.learner import Answer, LearnerProtocol
 from ..messages import (LearnerHeartbeat, decode_step, decode_trial_start, encode_action, encode_learner_heartbeat,
-                        encode_policy, encode_report)
+                        encode_policy, encode_report, parse_halt)
 from .base import STATUS_PERIOD_S, ProtocolNode
+from .learner_tables import LearnerTables, check_namespace
 from .parameters import declare_from_schema
 from .peers import accept_learner_heartbeat
 from .runtime import exit_log, run_node
@@ -60,23 +54,16 @@ class LearnerNode(ProtocolNode):
         check_namespace(values["robot_index"], self.get_namespace())
         self.game = game_from_parameters(values)
         self.play_mode = values["mode"] == "play"
-        output_dir = values["output_dir"]
+        self.tables = LearnerTables(values, robot, self.instance, self.get_logger())   # output_dir checked
         if self.play_mode:
-            learner = self.load_tables(robot)
-            self.checkpoint_path = None          # a deployed team changes no file
+            learner = self.tables.load_for_play(self.game)
         else:
             learner = make_learner(self.game, learner_config_from_parameters(values, robot))
-            self.checkpoint_path = learner_table_path(output_dir, robot) if output_dir else None
         self.protocol = LearnerProtocol(self.game, learner, values, self.instance, self.started_ns,
                                         self.started_at, self.drops, self.log, self.on_learning_over)
         self.robot, self.learner = robot, learner
-        self.checkpoints = 0
-        self.resumed_from: dict | None = None
         self.solved_flag: bool | None = None
-        if self.checkpoint_path is not None:
-            remove_stale_temporaries(self.checkpoint_path)
-            if values["resume"]:
-                self.resume_from_checkpoint()
+        self.resumed_from = self.tables.resume(learner) if values["resume"] else None
 
         j = robot
         self.action_pub = self.create_publisher(Int64MultiArray, robot_topic(j, "action"), PROTOCOL_QOS)
@@ -88,13 +75,9 @@ class LearnerNode(ProtocolNode):
         self.step_sub = self.create_subscription(Float64MultiArray, STEP_TOPIC, self.on_step, PROTOCOL_QOS)
         self.create_subscription(Int64MultiArray, TRIAL_START_TOPIC, self.on_trial_start, LATCHED_SUB_QOS)
         self.create_subscription(Int64MultiArray, robot_topic(j, "heartbeat"), self.on_heartbeat, HEARTBEAT_QOS)
-        for k in range(self.game.num_robots):
-            if k != j:
-                self.create_subscription(Int64MultiArray, robot_topic(k, "heartbeat"),
-                                         lambda msg, k=k: self.on_partner_heartbeat(k, msg), HEARTBEAT_QOS)
         self.create_subscription(String, HALT_TOPIC, self.on_halt, LATCHED_SUB_QOS)
-        self.create_subscription(String, GAME_TOPIC, lambda msg: self.guard(self.protocol.on_game_parameters,
-                                                                            msg.data), LATCHED_SUB_QOS)
+        self.create_subscription(String, GAME_TOPIC, self.on_game_parameters, LATCHED_SUB_QOS)
+        self.watch_coordinator(values["coordinator_timeout"], lambda: self.protocol.halted)
         self.hello_timer = self.create_timer(HELLO_PERIOD_S, self.send_hello)
         self.create_timer(STATUS_PERIOD_S, self.publish_progress)
         self.create_timer(HEARTBEAT_PERIOD_S, self.publish_heartbeat)
@@ -107,67 +90,27 @@ class LearnerNode(ProtocolNode):
             self.protocol.checkpoint_interval = value
             self.get_logger().info(f"checkpoint_interval is now {value}")
 
-    def load_tables(self, robot: int):
-        """Mode play: the learner saved in ``tables_dir`` (else ``output_dir``), or refuse (exit 2)."""
-        directory = self.values["tables_dir"] or self.values["output_dir"]
-        if not directory:
-            raise ParameterError("tables_dir", "mode play needs the trained tables: set tables_dir (or output_dir) "
-                                               "to the directory with robot_<index>_tables.npz")
-        path = learner_table_path(directory, robot)
-        if not Path(path).is_file():
-            raise ParameterError("tables_dir", f"{path} does not exist (mode play loads the tables a training run "
-                                               "saved there)")
-        try:
-            learner = load_learner(self.game, path)
-        except ValueError as exc:
-            raise ParameterError("tables_dir", str(exc)) from None
-        if learner.robot != robot:
-            raise ParameterError("tables_dir", f"{path} holds robot {learner.robot}'s tables, not robot {robot}'s")
-        self.get_logger().info(f"mode play: tables of {learner.stats.trials} trials loaded from {path}")
-        return learner
-
     def on_learning_over(self, last_trial: int) -> None:
         """Save the learned tables and publish the final policy: the first deployment episode comes."""
         if not self.play_mode:
             self.save_tables(final=True)
         # Tagged with the last trial this learner reported: the one the coordinator halted after.
-        self.policy_pub.publish(encode_policy(last_trial, self.robot, self.learner.policy_table()))
-
-    def resume_from_checkpoint(self) -> None:
-        """Restore the tables saved in ``output_dir`` (``resume: true``)."""
-        path = self.checkpoint_path
-        if not Path(path).is_file():
-            self.get_logger().info(f"resume: no checkpoint at {path}, starting from scratch")
-            return
-        try:
-            meta = restore_learner(self.learner, path)
-        except ValueError as exc:
-            raise ParameterError("resume", f"checkpoint {exc}") from None
-        saved_game = meta.get("node", {}).get("game")
-        if saved_game is not None and saved_game != json.loads(json.dumps(game_signature(self.values))):
-            raise ParameterError("resume", f"checkpoint {path} was saved for another game ({saved_game})")
-        self.resumed_from = meta
-        learner = self.learner
-        self.get_logger().info(f"resumed from {path}: {learner.stats.trials} trials, {learner.stats.iterations} "
-                               f"iterations, {learner.num_solved} solved states")
-        # The other learners went on while this one was down: its labels are out of date.
-        if isinstance(learner, LabeledAdaptivePlayQLearner) and learner.num_solved:
-            learner.forget_labels()
-            self.get_logger().info("solved labels dropped: the other robots learned on meanwhile")
+        self.publish_policy(last_trial)
 
     # ----------------------------------------------------------------------------------
-    # Transport: heartbeats, hello, the lock step, the halt
+    # Transport: the game, heartbeats, hello, the lock step, the halt
     # ----------------------------------------------------------------------------------
+    def on_game_parameters(self, msg: String) -> None:
+        run = self.protocol.run
+        self.send(self.guard(self.protocol.on_game_parameters, msg.data, time.monotonic()))
+        if self.protocol.run != run:
+            self.publish_heartbeat()        # the coordinator takes a learner it hears in its run
+
     def on_heartbeat(self, msg: Int64MultiArray) -> None:
         """Check heartbeats on this robot's topic for another learner claiming the same robot."""
         beat = accept_learner_heartbeat(self, msg, self.robot)
         if beat is not None and not self.done:
-            self.guard(self.protocol.on_own_heartbeat, beat.instance, beat.started_ns)
-
-    def on_partner_heartbeat(self, robot: int, msg: Int64MultiArray) -> None:
-        beat = accept_learner_heartbeat(self, msg, robot)
-        if beat is not None and not self.done and self.protocol.on_partner_heartbeat(robot, beat.instance):
-            self.publish_solved_flag()
+            self.guard(self.protocol.on_own_heartbeat, beat.instance, beat.started_ns, beat.run)
 
     def send_hello(self) -> None:
         """Say "ready" (a trial-0 report) until the first observation arrives."""
@@ -183,30 +126,30 @@ class LearnerNode(ProtocolNode):
     def on_trial_start(self, msg: Int64MultiArray) -> None:
         command = self.decoded(decode_trial_start, self.game, msg)
         if command is not None and not self.done:
-            trial, start_state, kind = command
-            self.send(self.protocol.on_trial_start(trial, start_state, kind))
+            self.send(self.guard(self.protocol.on_trial_start, command, time.monotonic()))
+            self.publish_solved_flag()      # the command may have cost labels (a partner restarted)
 
     def on_step(self, msg: Float64MultiArray) -> None:
         if self.protocol.halted or self.done:
             return
-        obs = self.decoded(decode_step, self.game, msg)
-        if obs is not None:
-            self.send(self.protocol.on_step(obs))
+        decoded = self.decoded(decode_step, self.game, msg)
+        if decoded is not None:
+            self.send(self.guard(self.protocol.on_step, *decoded))
 
     def send(self, answer: Answer | None) -> None:
         """Publish the protocol's answer; after a report, the flag, policy and checkpoint due."""
-        if answer is None:
+        if answer is None or self.done:
             return
         reply = answer.reply
         if isinstance(reply, ActionReply):
-            self.action_pub.publish(encode_action(reply))
+            self.action_pub.publish(encode_action(reply, self.instance))
             return
         self.report_pub.publish(encode_report(reply, self.instance))
         if answer.repeated:
             return
         self.publish_solved_flag()
         if answer.publish_policy:
-            self.policy_pub.publish(encode_policy(reply.trial, self.robot, self.learner.policy_table()))
+            self.publish_policy(reply.trial)
         if answer.save_tables:
             self.save_tables()
 
@@ -216,13 +159,19 @@ class LearnerNode(ProtocolNode):
             self.solved_pub.publish(Bool(data=flag))
             self.solved_flag = flag
 
+    def publish_policy(self, trial: int) -> None:
+        self.policy_pub.publish(encode_policy(trial, self.robot, self.learner.policy_table(), self.instance))
+
     def on_halt(self, msg: String) -> None:
-        if not self.protocol.on_halt(msg.data):
+        halt = self.decoded(parse_halt, msg.data)
+        if halt is None or self.done or not self.protocol.on_halt(*halt):
             return
         if not self.protocol.deploying:
             # No deployment episodes (deployment_episodes 0, or an interrupted run): the tables and
             # the final policy now; before a deployment they were saved and sent at its start.
             self.on_learning_over(self.protocol.last_reported_trial)
+        if self.done:
+            return          # the tables could not be written (said, status 1)
         self.publish_progress()
         # Stay until the coordinator has the final policy (reliable, acknowledged).
         self.policy_pub.wait_for_all_acked(Duration(seconds=FINAL_POLICY_ACK_S))
@@ -232,44 +181,45 @@ class LearnerNode(ProtocolNode):
     # Checkpoints, monitoring, shutdown
     # ----------------------------------------------------------------------------------
     def save_tables(self, final: bool = False) -> None:
-        """Checkpoint the tables to ``output_dir`` (``final``: the tables learning ended with)."""
-        if self.checkpoint_path is None:
+        """
+        Checkpoint the tables to ``output_dir`` (``final``: the tables learning ended with).
+
+        A file that cannot be written (a full disk) ends the node with one line and status 1;
+        the previous checkpoint stays as it was.
+        """
+        if self.done:
             return
-        meta = {"game": game_signature(self.values), "robot": self.robot, "instance": self.instance,
-                "trial": self.protocol.current_trial or 0, "halted": final or self.protocol.halted}
-        save_learner(self.learner, self.checkpoint_path, meta)
-        self.protocol.dirty = False
-        self.checkpoints += 1
-        if final:
-            self.get_logger().info(f"tables saved to {self.checkpoint_path}")
+        trial, halted = self.protocol.current_trial or 0, final or self.protocol.halted
+        if self.guard(self.tables.save, self.learner, trial, halted):
+            self.protocol.dirty = False
+            if final:
+                self.get_logger().info(f"tables saved to {self.tables.path}")
 
     def publish_heartbeat(self) -> None:
         stats = self.learner.stats
         self.heartbeat_pub.publish(encode_learner_heartbeat(LearnerHeartbeat(
-            self.robot, self.instance, self.started_ns, stats.trials, stats.iterations)))
+            self.robot, self.instance, self.started_ns, stats.trials, stats.iterations, self.protocol.run or 0)))
 
     def counters(self) -> dict:
-        return dict(self.protocol.counters(), checkpoints=self.checkpoints, resumed=self.resumed_from is not None)
+        return dict(self.protocol.counters(), checkpoints=self.tables.saves, resumed=self.resumed_from is not None)
 
     def publish_progress(self) -> None:
         message = "halted" if self.protocol.halted else f"trial {self.learner.stats.trials + 1}"
-        self.publish_status(self.progress_pub, f"liapq learner robot_{self.robot}", f"robot_{self.robot}", message)
+        self.publish_status(self.progress_pub, f"liapq learner robot_{self.robot}", f"robot_{self.robot}", message,
+                            warn=self.coordinator_missing and not self.protocol.halted,
+                            coordinator_missing=self.coordinator_missing)
+
+    def publish_monitoring(self) -> None:
+        self.publish_progress()
 
     def on_shutdown(self) -> None:
-        # SIGINT/SIGTERM (or any other end before the halt): keep what was learned.
-        if not self.protocol.halted and not self.protocol.deploying and self.protocol.dirty:
-            self.save_tables()
-            if self.checkpoint_path is not None:
-                exit_log(self, f"checkpoint saved to {self.checkpoint_path}")
-
-
-def check_namespace(robot_index: int, namespace: str) -> None:
-    """Refuse a robot_index that contradicts the namespace ``robot_<k>`` (a learner there controls k)."""
-    match = re.fullmatch(r"/?robot_(\d+)/?", namespace)
-    if robot_index >= 0 and match is not None and int(match.group(1)) != robot_index:
-        raise ParameterError("robot_index", f"is {robot_index} but the learner runs in namespace {namespace}, "
-                                            f"which is robot {match.group(1)}'s; each robot has one learner, "
-                                            "in its own namespace robot_<index>")
+        # SIGINT/SIGTERM, a lost coordinator (or any other end before the halt): keep what was learned.
+        protocol = self.protocol
+        if (not protocol.halted and not protocol.deploying and protocol.dirty and self.tables.path is not None
+                and not self.write_failed):
+            self.tables.save(self.learner, protocol.current_trial or 0, False)     # OutputWriteError: status 1
+            protocol.dirty = False
+            exit_log(self, f"checkpoint saved to {self.tables.path}")
 
 
 def main(args=None) -> int:

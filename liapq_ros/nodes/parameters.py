@@ -162,3 +162,27 @@ def _precheck_value(name: str, value: Any, where: str) -> None:
     if value is None and spec.type == "int_array":
         return          # an empty YAML list
     spec.coerce(value)
+
+
+def built_in_game_note(argv: Sequence[str]) -> str | None:
+    """
+    Say which game a node runs that was given no parameter file and no game parameter, else None.
+
+    Such a node runs the schema's built-in game (the defaults ``--help`` lists), which is
+    not the package's default scenario (``config/default_game.yaml``); the node says so
+    at start, once, rather than refusing: every node started that way runs the same game,
+    and a node whose game differs from the coordinator's is refused anyway.
+    """
+    from ..core.schema import GAME_PARAMETERS
+
+    args = list(argv)
+    if "--params-file" in args:
+        return None
+    for i, arg in enumerate(args[:-1]):
+        if arg in ("-p", "--param") and args[i + 1].split(":=", 1)[0] in GAME_PARAMETERS:
+            return None
+    d = {name: SPECS[name].default for name in ("width", "height", "starts", "goals", "seed")}
+    return (f"no parameter file and no game parameter given: running the built-in game of --help ({d['width']} x "
+            f"{d['height']} grid, starts {d['starts']}, goals {d['goals']}, seed {d['seed']}), not the package's "
+            "default scenario; for that, give --params-file $(ros2 pkg prefix liapq_ros)/share/liapq_ros/config/"
+            "default_game.yaml to every node")

@@ -4,7 +4,9 @@ A node process from start to exit: ``main()`` of every node, exit codes, quiet e
 :func:`run_node` sets the DDS environment up, checks the parameter files, takes SIGINT
 and SIGTERM over from the early handlers (:mod:`liapq_ros.nodes.signals`), starts ROS,
 spins the node until it is done, and shuts down: status 0 at a halt or on a signal, 2 on
-a configuration mistake (one line, no traceback), 1 when ROS cannot start.
+a configuration mistake (one line, no traceback), 1 when ROS cannot start or a result
+cannot be written (one line naming the file), 3 when a world or learner gave up waiting
+for a missing coordinator.
 """
 
 from __future__ import annotations
@@ -18,9 +20,12 @@ from rclpy.node import Node
 from ..core.errors import ParameterError
 from . import signals
 from .dds import default_discovery_range, default_fastdds_profile, ros_start_error
-from .parameters import precheck_parameter_files
+from .parameters import built_in_game_note, precheck_parameter_files
 
-EXIT_OK, EXIT_ERROR, EXIT_BAD_PARAMETER = 0, 1, 2
+#: Exit statuses of every node: 0 at the halt or on a signal, 1 when ROS cannot start or a
+#: result cannot be written, 2 on a configuration mistake, 3 when the coordinator was missing
+#: for ``coordinator_timeout`` (a world or learner; a learner saved its tables first).
+EXIT_OK, EXIT_ERROR, EXIT_BAD_PARAMETER, EXIT_COORDINATOR_LOST = 0, 1, 2, 3
 #: The spin loop wakes at least this often, to see a stop request or the node's end.
 SPIN_TIMEOUT_S = 0.1
 
@@ -107,6 +112,9 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
         signals.stop_on_signals(stop_requested)
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
         node = make_node(argv)
+        note = built_in_game_note(argv)
+        if note is not None:
+            node.get_logger().warning(note)
         # The events executor turns a lock-step round around 2-4 times faster than the
         # SingleThreadedExecutor here (benchmarks/bench_ros_lockstep_baseline.py). It must
         # always be spun with a finite timeout: without one it cannot be interrupted.
@@ -134,6 +142,7 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
         if node is not None:
             try:
                 node.shutdown_hook()
+                code = code or node.exit_code       # e.g. the last checkpoint could not be written
             except Exception as exc:  # noqa: BLE001 - report, never hide the exit
                 print(f"error while shutting down: {exc}", file=sys.stderr, flush=True)
                 code = code or EXIT_ERROR

@@ -19,6 +19,7 @@ TRIAL_START_TOPIC = "/coordinator/trial_start"
 HALT_TOPIC = "/coordinator/halt"
 GAME_TOPIC = "/coordinator/game_parameters"
 COORDINATOR_STATUS_TOPIC = "/coordinator/status"
+COORDINATOR_HEARTBEAT_TOPIC = "/coordinator/heartbeat"
 
 
 def robot_topic(robot: int, name: str) -> str:

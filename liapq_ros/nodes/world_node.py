@@ -26,7 +26,7 @@ from ..core.protocol import StepObservation
 from ..lockstep.world import WorldProtocol
 from ..markers import world_markers
 from ..messages import (WorldHeartbeat, decode_action, decode_trial_start, encode_step, encode_trial_outcome,
-                        encode_world_heartbeat)
+                        encode_world_heartbeat, parse_halt)
 from .base import STATUS_PERIOD_S, ProtocolNode
 from .parameters import declare_from_schema
 from .peers import PeerPresence, accept_learner_heartbeat
@@ -47,7 +47,7 @@ class WorldNode(ProtocolNode):
         super().__init__("world")
         values = declare_from_schema(self, WORLD)
         self.game = game_from_parameters(values)
-        self.protocol = WorldProtocol(self.game, values, self.drops, self.log)
+        self.protocol = WorldProtocol(self.game, values, self.drops, self.log, self.instance)
         n = self.game.num_robots
         self.step_pub = self.create_publisher(Float64MultiArray, STEP_TOPIC, PROTOCOL_QOS)
         self.outcome_pub = self.create_publisher(Float64MultiArray, TRIAL_OUTCOME_TOPIC, PROTOCOL_QOS)
@@ -69,8 +69,8 @@ class WorldNode(ProtocolNode):
                          for j in range(n)]   # presence comes from liveliness; beats are only checked
         self.create_subscription(Int64MultiArray, TRIAL_START_TOPIC, self.on_trial_start, LATCHED_SUB_QOS)
         self.create_subscription(String, HALT_TOPIC, self.on_halt, LATCHED_SUB_QOS)
-        self.create_subscription(String, GAME_TOPIC, lambda msg: self.guard(self.protocol.on_game_parameters,
-                                                                            msg.data), LATCHED_SUB_QOS)
+        self.create_subscription(String, GAME_TOPIC, self.on_game_parameters, LATCHED_SUB_QOS)
+        self.watch_coordinator(values["coordinator_timeout"], lambda: self.protocol.halted)
         self.create_timer(TICK_PERIOD_S, self.on_timer)
         self.create_timer(MARKER_PERIOD_S, self.publish_markers)
         self.create_timer(STATUS_PERIOD_S, self.publish_world_status)
@@ -121,27 +121,34 @@ class WorldNode(ProtocolNode):
 
     def send_observation(self, obs: StepObservation) -> None:
         self.last_sent = time.monotonic()
-        self.step_pub.publish(encode_step(self.game, obs))
+        self.step_pub.publish(encode_step(self.game, obs, self.instance))
         outcome = self.protocol.simulation.outcome
         if obs.trial_end and outcome is not None and outcome.trial == obs.trial:
-            self.outcome_pub.publish(encode_trial_outcome(outcome))
+            self.outcome_pub.publish(encode_trial_outcome(outcome, self.instance))
+
+    def on_game_parameters(self, msg: String) -> None:
+        run = self.protocol.run
+        self.publish(self.guard(self.protocol.on_game_parameters, msg.data, self.ready(), time.monotonic()))
+        if self.protocol.run != run:
+            self.publish_heartbeat()        # the coordinator takes a world it hears in its run
 
     def on_trial_start(self, msg: Int64MultiArray) -> None:
         command = self.decoded(decode_trial_start, self.game, msg)
         if command is not None:
-            trial, start_state, kind = command
-            self.publish(self.protocol.on_trial_start(trial, start_state, self.ready(), time.monotonic(), kind))
+            self.publish(self.protocol.on_trial_start(command, self.ready(), time.monotonic()))
 
     def on_action(self, robot: int, msg: Int64MultiArray) -> None:
-        reply = self.decoded(decode_action, self.game, msg)
-        if reply is not None:
-            self.publish(self.protocol.on_action(robot, reply, time.monotonic()))
+        decoded = self.decoded(decode_action, self.game, msg)
+        if decoded is not None:
+            reply, instance = decoded
+            self.publish(self.protocol.on_action(robot, reply, time.monotonic(), instance))
 
     def on_timer(self) -> None:
         self.publish(self.protocol.on_timer(self.ready(), self.all_present(), time.monotonic()))
 
     def on_halt(self, msg: String) -> None:
-        if self.protocol.on_halt(msg.data) and not self.done:
+        halt = self.decoded(parse_halt, msg.data)
+        if halt is not None and self.protocol.on_halt(*halt) and not self.done:
             self.publish_world_status()
             self.done = True
 
@@ -157,17 +164,25 @@ class WorldNode(ProtocolNode):
     def publish_heartbeat(self) -> None:
         sim = self.protocol.simulation
         self.heartbeat_pub.publish(encode_world_heartbeat(WorldHeartbeat(
-            self.instance, self.started_ns, sim.trial, sim.step, sim.iterations)))
+            self.instance, self.started_ns, sim.trial, sim.step, sim.iterations, self.protocol.run or 0)))
 
     def counters(self) -> dict:
         return self.protocol.counters()
+
+    def publish_monitoring(self) -> None:
+        self.publish_world_status()
 
     def publish_world_status(self) -> None:
         sim, paused = self.protocol.simulation, self.protocol.paused
         self.publish_status(self.status_pub, "liapq world", "world",
                             json.dumps({"trial": sim.trial, "step": sim.step, "paused": paused}), warn=paused,
-                            learners_matched=self.learners_matched(),
-                            missing=" ".join(f"robot_{j}" for j in self.lost_learners()), paused=paused)
+                            learners_matched=self.learners_matched(), run=self.protocol.run or 0,
+                            missing=" ".join(self.missing_peers()), paused=paused)
+
+    def missing_peers(self) -> list[str]:
+        """Return the peers whose liveliness expired: learners (the world pauses) and the coordinator."""
+        missing = [f"robot_{j}" for j in self.lost_learners()]
+        return missing + (["coordinator"] if self.coordinator_missing and not self.protocol.halted else [])
 
 
 def main(args=None) -> int:

@@ -1,0 +1,100 @@
+"""A learner node's tables on disk: mode play's load, ``resume``'s restore, the checkpoints."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from ..core.errors import OutputWriteError, ParameterError
+from ..core.learner import LabeledAdaptivePlayQLearner
+from ..core.parameters import game_signature
+from ..core.results import check_output_dir, learner_table_path
+from ..core.tables import load_learner, remove_stale_temporaries, restore_learner, save_learner
+
+
+class LearnerTables:
+    """
+    Robot ``robot``'s ``robot_<j>_tables.npz`` in ``output_dir`` (``path`` None: no output_dir).
+
+    At start the directory is checked (:class:`ParameterError` of ``output_dir`` when it
+    cannot be written, exit 2) and temporaries a killed writer left are removed. A save is
+    atomic (a temporary file, fsync, rename): one that fails (a full disk) raises
+    :class:`OutputWriteError` with the temporary removed and the previous checkpoint intact.
+    """
+
+    def __init__(self, values: dict, robot: int, instance: int, logger):
+        self.values = values
+        self.robot = robot
+        self.instance = instance
+        self.logger = logger
+        self.saves = 0
+        output_dir = values["output_dir"]
+        self.path = learner_table_path(output_dir, robot) if output_dir and values["mode"] != "play" else None
+        if self.path is not None:
+            try:
+                check_output_dir(output_dir)
+            except OutputWriteError as exc:
+                raise ParameterError("output_dir", f"the learner cannot write its tables there: {exc}") from None
+            remove_stale_temporaries(self.path)
+
+    def load_for_play(self, game):
+        """Mode play: the learner saved in ``tables_dir`` (else ``output_dir``), or refuse (exit 2)."""
+        directory = self.values["tables_dir"] or self.values["output_dir"]
+        if not directory:
+            raise ParameterError("tables_dir", "mode play needs the trained tables: set tables_dir (or output_dir) "
+                                               "to the directory with robot_<index>_tables.npz")
+        path = learner_table_path(directory, self.robot)
+        if not Path(path).is_file():
+            raise ParameterError("tables_dir", f"{path} does not exist (mode play loads the tables a training run "
+                                               "saved there)")
+        try:
+            learner = load_learner(game, path)
+        except ValueError as exc:
+            raise ParameterError("tables_dir", str(exc)) from None
+        if learner.robot != self.robot:
+            raise ParameterError("tables_dir", f"{path} holds robot {learner.robot}'s tables, not robot {self.robot}'s")
+        self.logger.info(f"mode play: tables of {learner.stats.trials} trials loaded from {path}")
+        return learner
+
+    def resume(self, learner) -> dict | None:
+        """Restore ``learner`` from the checkpoint (``resume: true``); return its meta (None: no checkpoint)."""
+        path = self.path
+        if path is None:
+            return None
+        if not Path(path).is_file():
+            self.logger.info(f"resume: no checkpoint at {path}, starting from scratch")
+            return None
+        try:
+            meta = restore_learner(learner, path)
+        except ValueError as exc:
+            raise ParameterError("resume", f"checkpoint {exc}") from None
+        saved_game = meta.get("node", {}).get("game")
+        if saved_game is not None and saved_game != json.loads(json.dumps(game_signature(self.values))):
+            raise ParameterError("resume", f"checkpoint {path} was saved for another game ({saved_game})")
+        self.logger.info(f"resumed from {path}: {learner.stats.trials} trials, {learner.stats.iterations} "
+                         f"iterations, {learner.num_solved} solved states")
+        # The other learners went on while this one was down: its labels are out of date.
+        if isinstance(learner, LabeledAdaptivePlayQLearner) and learner.num_solved:
+            learner.forget_labels()
+            self.logger.info("solved labels dropped: the other robots learned on meanwhile")
+        return meta
+
+    def save(self, learner, trial: int, halted: bool) -> bool:
+        """Checkpoint ``learner`` (``halted``: the tables learning ended with); False without output_dir."""
+        if self.path is None:
+            return False
+        meta = {"game": game_signature(self.values), "robot": self.robot, "instance": self.instance,
+                "trial": trial, "halted": halted}
+        save_learner(learner, self.path, meta)      # OutputWriteError: the old checkpoint stays
+        self.saves += 1
+        return True
+
+
+def check_namespace(robot_index: int, namespace: str) -> None:
+    """Refuse a robot_index that contradicts the namespace ``robot_<k>`` (a learner there controls k)."""
+    match = re.fullmatch(r"/?robot_(\d+)/?", namespace)
+    if robot_index >= 0 and match is not None and int(match.group(1)) != robot_index:
+        raise ParameterError("robot_index", f"is {robot_index} but the learner runs in namespace {namespace}, "
+                                            f"which is robot {match.group(1)}'s; each robot has one learner, "
+                                            "in its own namespace robot_<index>")
