@@ -134,14 +134,12 @@ class _Progress:
         if not self.enabled or now - self.last < 0.25:
             return
         self.last = now
-        import shutil
-
-        from .console import progress_text
+        from .console import progress_text, terminal_columns
 
         elapsed = now - self.start
         text = progress_text(referee.trials_recorded, referee.iterations, [r.solved_states for r in reports],
                              [r.start_state_solved for r in reports], referee.iterations / max(elapsed, 1e-9),
-                             elapsed, shutil.get_terminal_size().columns)
+                             elapsed, terminal_columns(sys.stderr))
         sys.stderr.write("\r\x1b[K" + text)
         sys.stderr.flush()
 

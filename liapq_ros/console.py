@@ -96,3 +96,14 @@ def progress_text(trials: int, iterations: int, solved_states, start_state_solve
     text = (f"trials {trials:,} | iterations {iterations:,} | {rate}solved states: {solved} | "
             f"s0 solved by: {', '.join(by) or 'none'} | {elapsed_s:.1f} s")
     return text if width is None or len(text) < width else text[:max(0, width - 2)] + "…"
+
+
+def terminal_columns(stream) -> int:
+    """Return the width of the terminal ``stream`` is on (else what the environment says, or 80)."""
+    import os
+    import shutil
+
+    try:
+        return os.get_terminal_size(stream.fileno()).columns or 80
+    except (OSError, ValueError, AttributeError):
+        return shutil.get_terminal_size().columns

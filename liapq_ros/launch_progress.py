@@ -10,12 +10,10 @@ robot's solved states and who has solved s0, as ``liapq train`` does
 from __future__ import annotations
 
 import ast
-import os
-import shutil
 import time
 from typing import IO
 
-from .console import progress_text
+from .console import progress_text, terminal_columns
 from .launcher import StatusLine
 
 
@@ -65,14 +63,7 @@ class LaunchProgress:
                              _as_list(values.get("start_state_solved", "")), steps_per_s, elapsed)
         if values.get("missing"):
             text += f" | missing: {values['missing']}"
-        self.line.show(text[:self.columns() - 1])
-
-    def columns(self) -> int:
-        """Return the width of the terminal the line is on (80 if it cannot say)."""
-        try:
-            return os.get_terminal_size(self.line.stream.fileno()).columns or 80
-        except (OSError, ValueError, AttributeError):
-            return shutil.get_terminal_size().columns
+        self.line.show(text[:terminal_columns(self.line.stream) - 1])
 
     def close(self) -> None:
         """Stop listening and end the line."""

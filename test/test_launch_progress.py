@@ -31,11 +31,11 @@ MISSING = re.compile(r"missing \(liveliness lost\)|is missing|missing: ")
 SETS = set_args([*TINY_GAME, "epsilon=0.02", "deployment_episodes=10"])
 
 
-def launch_on_a_terminal(args, env) -> tuple[int, str, str]:
-    """Run ``liapq launch`` with its stderr on a pseudo-terminal; return (status, stdout, terminal text)."""
+def on_a_terminal(args, env) -> tuple[int, str, str]:
+    """Run ``liapq ARGS`` with its stderr on a pseudo-terminal; return (status, stdout, terminal text)."""
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 200, 0, 0))     # 200 columns
-    proc = subprocess.Popen([sys.executable, "-m", "liapq_ros.cli", "launch", *args], stdin=subprocess.DEVNULL,
+    proc = subprocess.Popen([sys.executable, "-m", "liapq_ros.cli", *args], stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=slave, env=env, cwd=REPO)
     os.close(slave)
     chunks: list[bytes] = []
@@ -59,7 +59,7 @@ def launch_on_a_terminal(args, env) -> tuple[int, str, str]:
 
 
 def test_a_launch_on_a_terminal_shows_progress_and_a_pipe_gets_none(tmp_path, isolated_env):
-    code, stdout, terminal = launch_on_a_terminal(["--out", str(tmp_path / "tty"), *SETS], isolated_env())
+    code, stdout, terminal = on_a_terminal(["launch", "--out", str(tmp_path / "tty"), *SETS], isolated_env())
     assert code == 0, terminal[-3000:]
     shown = [text for text in re.split(r"[\r\n]", terminal) if PROGRESS.search(text)]
     assert len(shown) >= 2, terminal[-3000:]
@@ -71,3 +71,12 @@ def test_a_launch_on_a_terminal_shows_progress_and_a_pipe_gets_none(tmp_path, is
     assert piped.returncode == 0, piped.stderr[-3000:]
     assert not PROGRESS.search(piped.stderr + piped.stdout) and "\x1b[K" not in piped.stderr
     assert not MISSING.search(piped.stderr + piped.stdout)
+
+
+def test_liapq_train_says_what_its_numbers_are(isolated_env):
+    code, _, terminal = on_a_terminal(["train", *SETS], isolated_env())
+    assert code == 0, terminal[-3000:]
+    shown = [text for text in re.split(r"[\r\n]", terminal) if PROGRESS.search(text)]
+    assert shown, terminal[-3000:]
+    assert not re.search(r"solved +\d+/\d+", terminal)          # the old line read like a fraction
+    print("train:", PROGRESS.search(shown[-1]).group(0))
