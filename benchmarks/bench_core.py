@@ -273,7 +273,7 @@ def load() -> str:
 
 
 def compare_with_old_engine(ref: str, budgets: dict[int, int], repeat: int) -> list[Comparison]:
-    """The old engine against this one, every scenario, in child processes (module doc)."""
+    """Compare the old engine with this one, every scenario, in child processes (module doc)."""
     print(f"\nold engine: liapq_ros of {ref} (git archive), new: {REPO}; best of {repeat} alternating child "
           f"runs each; {load()}", flush=True)
     comparisons = []
@@ -285,7 +285,8 @@ def compare_with_old_engine(ref: str, budgets: dict[int, int], repeat: int) -> l
                 comparisons.append(c)
                 print(f"  {name} {algorithm}: old {c.old_rate:,.0f} it/s, new {c.new_rate:,.0f} it/s, "
                       f"new/old {c.speedup:.2f}, same run: {'yes' if c.same_run else 'NO'}", flush=True)
-    header = f"{'scenario':9s} {'alg':5s} {'iterations':>10s} {'old it/s':>9s} {'new it/s':>9s} {'new/old':>7s}  same run"
+    header = (f"{'scenario':9s} {'alg':5s} {'iterations':>10s} {'old it/s':>9s} {'new it/s':>9s} "
+              f"{'new/old':>7s}  same run")
     print("\n" + header)
     print("-" * len(header))
     for c in comparisons:

@@ -64,7 +64,7 @@ def test_numpy_draws_are_the_generator_methods():
 
 
 def floyd_reference(words: list[int], population: int, size: int) -> tuple[list[int], int]:
-    """numpy's choice without replacement (Floyd, then the shuffle) over a stream of 32-bit words."""
+    """Return what numpy's choice without replacement picks (Floyd, then the shuffle) from a stream of 32-bit words."""
     k = 0
 
     def bounded(j: int) -> int:

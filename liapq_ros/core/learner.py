@@ -423,7 +423,7 @@ class AdaptivePlayQLearner:
         self.rng = np.random.default_rng([seed, 4, self.robot])
 
     def verification_failed(self, states) -> None:
-        """A verification trial through ``states`` failed (after it was learned from): LIAPQ's hook."""
+        """Handle a failed verification trial through ``states`` (after it was learned from): LIAPQ's hook."""
 
     def end_trial(self, trial: int) -> TrialReport:
         """End of a learning trial; LIAPQ adds the labeling (CheckSolved) first."""
