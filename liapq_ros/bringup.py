@@ -203,7 +203,7 @@ def launch_graph(args) -> int:
 
 #: What a node's exit status says (liapq_ros.nodes.runtime, and 128 + N: killed by signal N).
 EXIT_MEANINGS = {1: "a result could not be written, or ROS could not start", 2: "a configuration it refused",
-                 3: "its coordinator was missing for coordinator_timeout"}
+                 3: "a peer was missing too long (coordinator_timeout; the coordinator's peer_timeout)"}
 
 
 def run_end(exits: dict[str, int], output_dir) -> str:

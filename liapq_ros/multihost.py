@@ -427,19 +427,22 @@ class MachineCommand:
 
 def machine_commands(game_files: Sequence[str], num_robots: int = 2, *, robot_files: Sequence[str] | None = None,
                      coordinator_files: Sequence[str] = (), coordinator_params: Sequence[str] = (),
-                     learner_params: Sequence[str] = ()) -> list[MachineCommand]:
+                     learner_params: Sequence[str] = (), world_params: Sequence[str] = ()) -> list[MachineCommand]:
     """
     Give what each machine runs: the same game file(s) everywhere, its own file(s) after them.
 
     ``robot_files[j]`` is robot j's own file (default none), ``coordinator_files`` the
-    coordinator's; ``coordinator_params`` and ``learner_params`` are ``NAME:=VALUE`` given
-    with ``-p`` (for example ``output_dir:=/tmp/liapq``). A ``-p`` value counts for the
+    coordinator's; ``coordinator_params``, ``learner_params`` and ``world_params`` are
+    ``NAME:=VALUE`` given with ``-p`` (for example ``output_dir:=/tmp/liapq``). A ``-p`` value counts for the
     node only where none of its files sets the name in the node's own section.
     """
     common: list[str] = []
     for path in game_files:
         common += ["--params-file", str(path)]
-    commands = [MachineCommand("world", "world", "world", tuple(common))]
+    world = list(common)
+    for assignment in world_params:
+        world += ["-p", assignment]
+    commands = [MachineCommand("world", "world", "world", tuple(world))]
     for j in range(num_robots):
         own = ["--params-file", str(robot_files[j])] if robot_files else []
         for assignment in learner_params:

@@ -204,18 +204,19 @@ def relative(path: Path) -> str:
     return str(Path(path).relative_to(REPO))
 
 
-def default_commands(out: Path, *extra_coordinator: str) -> list[MachineCommand]:
+def default_commands(out: Path, *extra_coordinator: str, peer_params: tuple[str, ...] = ()) -> list[MachineCommand]:
     """
     Give the default scenario's commands, one machine per node, results to ``out`` (docs/multi_machine.md).
 
     With a ``max_trials:=N`` the coordinator does without coordinator.yaml, whose own
-    ``max_trials`` would win over the ``-p``.
+    ``max_trials`` would win over the ``-p``. ``peer_params`` go to the world and the
+    learners (for example ``coordinator_timeout:=5``).
     """
     coordinator_files = [] if any(p.startswith("max_trials:=") for p in extra_coordinator) else [COORDINATOR_FILE]
     return machine_commands([relative(DEFAULT_GAME)], 2, robot_files=[relative(f) for f in ROBOT_FILES],
                             coordinator_files=[relative(f) for f in coordinator_files],
                             coordinator_params=[f"output_dir:={out}", *extra_coordinator],
-                            learner_params=[f"output_dir:={out}"])
+                            learner_params=[f"output_dir:={out}", *peer_params], world_params=list(peer_params))
 
 
 _IN_PROCESS: dict[tuple, Path] = {}

@@ -1,15 +1,20 @@
 """
+Dead peers that never come back: the run ends after a timeout, says why, and keeps its results.
+
 A dead coordinator: the world and the learners notice it, wait ``coordinator_timeout``, save and exit 3.
 
 The coordinator heartbeats on ``/coordinator/heartbeat`` with QoS liveliness, as the other
 peers do; a world or learner says it is missing (log, status/progress) within one lease of
 its death, and once it has been missing for ``coordinator_timeout`` a learner saves its
 tables and both exit with status 3 (docs/reliability.md, "Dead peers"). ``liapq launch``
-says which node ended the run and how.
+says which node ended the run and how. A learner (or the world) that never comes back:
+the coordinator waits ``peer_timeout``, then halts ``peer_lost``, writes the results so
+far and exits 3; the others end at that halt.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -97,3 +102,30 @@ def test_liapq_launch_says_the_coordinator_was_killed(tmp_path, isolated_env):
         assert f"[{name}] " in stderr and re.search(rf"\[{re.escape(name)}\] .*the coordinator is missing", stderr), \
             stderr[-3000:]
     assert "Traceback" not in stderr
+
+
+def test_a_learner_that_never_comes_back_ends_the_run_after_peer_timeout(tmp_path, isolated, make_graph,
+                                                                         make_monitor):
+    graph = make_graph([*LONG_RUN, f"peer_timeout={TIMEOUT_S}"], env=isolated)
+    monitor = make_monitor()
+    time.sleep(1.0)
+    graph.start_all()
+    monitor.wait_for(lambda: trials_done(monitor) >= 50, 60, "50 trials")
+    killed = graph.signal("robot_1/learner", signal.SIGKILL)
+    assert graph.wait("coordinator", timeout=TIMEOUT_S + 40) == 3, graph.all_logs()
+    ended = time.monotonic() - killed
+    codes = {name: graph.wait(name, timeout=15) for name in ("world", "robot_0/learner")}
+    log = graph.log("coordinator")
+    print(f"robot_1's learner killed: the coordinator ended the run {ended:.1f} s later (peer_timeout {TIMEOUT_S:g}"
+          f" s), exit 3; the others {codes}")
+    assert codes == {"world": 0, "robot_0/learner": 0}, graph.all_logs()
+    assert "robot_1 missing (liveliness lost)" in log, log
+    assert "robot_1 missing for 5 s (peer_timeout): the run ends with what it has (halt peer_lost)" in log, log
+    assert TIMEOUT_S <= ended < TIMEOUT_S + DETECTION_BOUND_S + 10, ended
+    summary = json.loads((graph.out / "summary.json").read_text())
+    assert summary["halt_reason"] == "peer_lost" and summary["halted"] is False, summary
+    assert summary["final_policies_missing"] == [1], summary
+    rows = (graph.out / "trials.csv").read_text().splitlines()
+    assert len(rows) - 1 == summary["trials"] >= 50, (len(rows), summary["trials"])
+    assert (graph.out / "robot_0_tables.npz").is_file()
+    assert "Traceback" not in graph.all_logs()

@@ -467,6 +467,37 @@ def test_the_coordinator_decides_after_every_report_and_waits_for_a_missing_peer
     assert coordinator.on_presence([], True, now=2.0) == [StartTrial(2, start)]
 
 
+def test_a_peer_missing_for_peer_timeout_ends_the_run_with_what_it_has():
+    coordinator = running_coordinator(peer_timeout=5.0, deployment_episodes=10)
+    coordinator.on_report(0, report(1, 0), 10, now=1.0)
+    coordinator.on_report(1, report(1, 1), 11, now=1.0)
+    coordinator.on_presence(["robot_1"], False, now=2.0)                    # robot 1's learner died for good
+    coordinator.on_report(0, report(2, 0), 10, now=2.5)
+    assert coordinator.on_timer(True, now=6.9) == []                          # 4.9 s: it may come back
+    assert coordinator.phase is CoordinatorPhase.IN_TRIAL
+    assert coordinator.on_timer(True, now=7.0) == [Halt("peer_lost")]        # waits for robot 0's final policy
+    coordinator.on_presence(["robot_1", "world", "robot_0"], False, now=7.2)  # the others end at the halt
+    # Robot 0 finished trial 2, which is never recorded (robot 1 did not): its policy is tagged 2.
+    outputs = coordinator.on_policy(0, 2, 0, {}, now=7.5, instance=10)
+    # No deployment; the results as soon as robot 0's policy is in (robot 1's, gone, is not waited for).
+    assert [type(o) for o in outputs] == [Finish]
+    summary = outputs[0].summary
+    assert summary.halt_reason == "peer_lost" and not summary.halted and summary.trials == 1
+    assert summary.final_policies_missing == [1]
+
+
+def test_a_peer_back_before_peer_timeout_does_not_end_the_run_and_0_waits_forever():
+    coordinator = running_coordinator(peer_timeout=5.0)
+    coordinator.on_presence(["world"], False, now=1.0)
+    coordinator.on_presence([], True, now=5.5)                                # back after 4.5 s
+    coordinator.on_presence(["world"], False, now=6.0)                        # missing again: a new 5 s
+    assert coordinator.on_timer(True, now=10.9) == [] and coordinator.halt_reason is None
+    assert coordinator.on_timer(True, now=11.0)[0] == Halt("peer_lost")
+    forever = running_coordinator(peer_timeout=0.0)
+    forever.on_presence(["world"], False, now=1.0)
+    assert forever.on_timer(True, now=1e6) == [] and forever.halt_reason is None
+
+
 def test_a_restarted_learner_aborts_the_trial_in_progress():
     coordinator = running_coordinator()
     s0 = coordinator.game.start_state

@@ -308,24 +308,28 @@ def test_packet_loss_on_every_link_keeps_the_in_process_run(network_factory, tmp
 DETECTION_BOUND_S = 4.0
 #: The cuts, one after the other in one run of the default scenario (~3,000 trials): the
 #: first after 100 trials, each next one as soon as the run went on after the last heal.
-#: The coordinator is cut off for 5 s only: what should happen to a longer partition of
-#: it depends on the dead-coordinator timeout of issue 12 (see docs/multi_machine.md).
+#: The coordinator is cut off for 5 s only: the world and the learners give it
+#: ``coordinator_timeout`` (30 s) before they end (a cut that never heals: below).
 CUTS = (("robot_0", 5.0), ("world", 5.0), ("coordinator", 5.0), ("robot_0", 30.0), ("world", 30.0))
 #: The default epsilon of Definition 1: V^pi(s0) of the halted run is within it of V*(s0).
 VALUE_BOUND = 0.1
+_COORDINATOR_GONE = r"the coordinator is missing"
+_COORDINATOR_BACK = r"the coordinator is back"
 
 
 #: What each watcher logs when it notices the cut-off host, and when it sees it back.
 _NOTICES = {
     "robot_0": {"world": r"learner of robot 0\b.* missing", "coordinator": r"robot_0 missing"},
     "world": {"world": r"learner of robot .* missing", "coordinator": r"world missing"},
-    # Nobody watches the coordinator yet (issue 12): it notices that it is cut off itself.
-    "coordinator": {"coordinator": r"(world|robot_\d) missing"},
+    # The coordinator notices that every peer is gone; they notice that it is.
+    "coordinator": {"coordinator": r"(world|robot_\d) missing", "world": _COORDINATOR_GONE,
+                    "robot_0/learner": _COORDINATOR_GONE, "robot_1/learner": _COORDINATOR_GONE},
 }
 _BACK = {
     "robot_0": {"world": r"every learner is back", "coordinator": r"robot_0 is back"},
     "world": {"world": r"every learner is back", "coordinator": r"world is back"},
-    "coordinator": {"coordinator": r"(world|robot_\d) is back"},
+    "coordinator": {"coordinator": r"(world|robot_\d) is back", "world": _COORDINATOR_BACK,
+                    "robot_0/learner": _COORDINATOR_BACK, "robot_1/learner": _COORDINATOR_BACK},
 }
 
 
@@ -398,3 +402,35 @@ def test_hosts_cut_off_for_5_s_and_30_s_are_noticed_and_the_run_goes_on(network_
     assert_counters_agree(graph, summary)
     print(f"halted ({summary['halt_reason']}) after {summary['trials']} trials, V^pi(s0) {summary['v_pi_start']:.5f},"
           f" V*(s0) {summary['v_star_start']:.5f}; the same run as liapq train")
+
+
+def test_a_coordinator_cut_off_for_good_ends_the_world_and_the_learners(network_factory, tmp_path):
+    """The coordinator's host never comes back: the others say so, save, and exit 3 after coordinator_timeout."""
+    timeout_s = 5.0
+    network = network_factory(multicast=True)
+    out = tmp_path / "out"
+    graph = HostGraph(network, default_commands(out, peer_params=(f"coordinator_timeout:={timeout_s:g}",)),
+                      host_env("subnet", network), log_path=tmp_path / "graph.log").start()
+    try:
+        graph.wait_trials(100, timeout=180)
+        cut = time.time()
+        network.cut("coordinator")
+        peers = {name: proc for name, proc in graph.procs.items() if name not in ("coordinator", "observer")}
+        graph.wait_for(lambda: all(proc.poll() is not None for proc in peers.values()), 60,
+                       "the world and the learners to give up on the coordinator", coordinator_may_exit=True)
+        ended = time.time() - cut
+        codes = {name: proc.poll() for name, proc in peers.items()}
+        notices = {name: graph.log.first(name, _COORDINATOR_GONE, after=cut) for name in peers}
+    finally:
+        graph.stop()
+    assert codes == {"world": 3, "robot_0/learner": 3, "robot_1/learner": 3}, graph.log.text()
+    for name, when in notices.items():
+        assert when is not None and when - cut < DETECTION_BOUND_S, (name, notices, cut)
+        assert graph.log.first(name, r"missing for .* \(coordinator_timeout\): exiting with status 3") is not None
+    for j in (0, 1):        # what they learned is kept (the last checkpoint, or the one saved at the exit)
+        assert (out / f"robot_{j}_tables.npz").is_file(), graph.log.text(f"robot_{j}/learner")
+    assert ended < timeout_s + DETECTION_BOUND_S + 5.0, ended
+    print("coordinator cut off for good: noticed in "
+          + ", ".join(f"{name} {when - cut:.2f} s" for name, when in notices.items())
+          + f"; the world and both learners saved and exited 3 within {ended:.1f} s "
+            f"(coordinator_timeout {timeout_s:g} s)")

@@ -42,6 +42,8 @@ HALT_MAX_WALL_TIME = "max_wall_time"
 HALT_INTERRUPTED = "interrupted"
 #: Mode play: the deployment episodes were played (nothing was learned).
 HALT_PLAYED = "episodes_played"
+#: Over ROS: a peer (the world or a learner) was missing for the coordinator's ``peer_timeout``.
+HALT_PEER_LOST = "peer_lost"
 
 
 @dataclass(frozen=True)

@@ -189,6 +189,9 @@ SCHEMA: tuple[ParameterSpec, ...] = (
     ParameterSpec("coordinator_timeout", "double", 30.0, "Seconds a world or learner waits for a coordinator that "
                   "went missing (liveliness lost) before it saves what it has and exits with status 3 (0: wait "
                   "forever)", (WORLD, LEARNER), 0.0, 1e9),
+    ParameterSpec("peer_timeout", "double", 600.0, "Seconds the coordinator waits for the world or a learner that "
+                  "went missing (liveliness lost) before it ends the run: halt 'peer_lost', the results so far "
+                  "written, exit status 3 (0: wait forever)", (COORDINATOR,), 0.0, 1e9),
 )
 
 SPECS: dict[str, ParameterSpec] = {spec.name: spec for spec in SCHEMA}

@@ -15,12 +15,13 @@ from typing import Any, Mapping, Sequence
 from ..core.errors import ParameterError
 from ..core.game import GridGame
 from ..core.protocol import VERIFICATION_LOOP_VISITS, StepObservation, TrialKind
-from ..core.referee import (HALT_INTERRUPTED, HALT_MAX_ITERATIONS, HALT_MAX_TRIALS, HALT_MAX_WALL_TIME, HALT_PLAYED,
-                            HALT_SOLVED)
+from ..core.referee import (HALT_INTERRUPTED, HALT_MAX_ITERATIONS, HALT_MAX_TRIALS, HALT_MAX_WALL_TIME, HALT_PEER_LOST,
+                            HALT_PLAYED, HALT_SOLVED)
 from ..core.parameters import game_signature
 
 #: What ``/coordinator/halt`` may say; anything else is dropped as malformed.
-HALT_REASONS = (HALT_SOLVED, HALT_MAX_TRIALS, HALT_MAX_ITERATIONS, HALT_MAX_WALL_TIME, HALT_INTERRUPTED, HALT_PLAYED)
+HALT_REASONS = (HALT_SOLVED, HALT_MAX_TRIALS, HALT_MAX_ITERATIONS, HALT_MAX_WALL_TIME, HALT_INTERRUPTED, HALT_PLAYED,
+                HALT_PEER_LOST)
 
 
 class MalformedMessage(ValueError):

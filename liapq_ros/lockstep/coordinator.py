@@ -11,8 +11,8 @@ from ..core.engine import optimum_if_feasible
 from ..core.errors import ParameterError
 from ..core.game import GridGame
 from ..core.protocol import TrialKind, TrialOutcome, TrialReport
-from ..core.referee import (HALT_INTERRUPTED, HALT_MAX_WALL_TIME, HALT_PLAYED, RunSummary, TrialDecision,
-                            TrialReferee)
+from ..core.referee import (HALT_INTERRUPTED, HALT_MAX_WALL_TIME, HALT_PEER_LOST, HALT_PLAYED, RunSummary,
+                            TrialDecision, TrialReferee)
 from .checks import MalformedMessage, parse_game_parameters
 from .drops import Drops
 from .membership import Roster, TrialCommand, drop_foreign, run_of
@@ -77,7 +77,9 @@ class CoordinatorProtocol:
       evaluation first, or the next trial); with a peer missing, the decision waits.
     * A peer that comes back as a new process aborts the trial in progress: the next trial
       number starts in the same start state.
-    * No halt while a peer is missing (also not by the wall-time budget).
+    * No halt while a peer is missing (also not by the wall-time budget), unless it has
+      been missing for ``peer_timeout`` seconds (> 0): then the halt ``peer_lost`` ends the
+      run (no deployment) with the results so far.
     * When learning halts (not interrupted) and ``deployment_episodes`` > 0, the team is
       deployed first: that many ``PLAY`` trials from s0 (the learners save their tables and
       publish their final policies before the first), their outcomes from the world; the
@@ -111,6 +113,8 @@ class CoordinatorProtocol:
         self.wall_s = 0.0
         self.aborted_trials = 0
         self.missing: list[str] = []
+        self.missing_since: dict[str, float] = {}       # peer -> when it went missing
+        self.peer_timeout = float(values.get("peer_timeout", 0.0))
         self.all_present = False
         self.done = False
         self.final_policies_missing: list[int] = []
@@ -149,6 +153,8 @@ class CoordinatorProtocol:
             for name in self.missing:
                 if name not in missing:
                     self.log("info", f"{name} is back")
+        if self.halt_reason is None:
+            self.missing_since = {name: self.missing_since.get(name, now) for name in missing}
         self.missing, self.all_present = list(missing), all_present
         if self.pending_end and all_present:
             self.pending_end = False
@@ -285,6 +291,11 @@ class CoordinatorProtocol:
                 outputs.append(self._start_trial(1, self.game.start_state))
         if self.halt_reason is not None:
             outputs += self._try_finish(now)
+        lost = [name for name, since in self.missing_since.items() if now - since >= self.peer_timeout]
+        if self.halt_reason is None and self.peer_timeout > 0 and lost:
+            self.log("error", f"{', '.join(lost)} missing for {self.peer_timeout:g} s (peer_timeout): the run ends "
+                              "with what it has (halt peer_lost)")
+            return outputs + self._begin_halt(HALT_PEER_LOST, now)
         budget = self.referee.budget
         if (self.halt_reason is None and not self.deploying and self.start_time is not None and budget.max_wall_time
                 and not self.missing and now - self.start_time >= budget.max_wall_time + WALL_TIME_GRACE_S):
@@ -379,10 +390,14 @@ class CoordinatorProtocol:
         Return the robots whose latest policy is not tagged ``trial``.
 
         At the halt (``final``) a policy tagged 0 is taken too: a learner restarted since
-        the last recorded trial has reported nothing, and says so.
+        the last recorded trial has reported nothing, and says so. So is, at the halt
+        ``peer_lost``, one tagged with the trial in progress, which the learners that are
+        still there may have finished (it is never recorded: the lost peer did not).
         """
+        unrecorded = self.trial if final and self.halt_reason == HALT_PEER_LOST else None
         return [j for j in range(self.game.num_robots)
-                if (entry := self.policies.get(j)) is None or not (entry[0] == trial or (final and entry[0] == 0))]
+                if (entry := self.policies.get(j)) is None
+                or not (entry[0] == trial or (final and entry[0] == 0) or entry[0] == unrecorded)]
 
     def _try_checkpoint(self) -> list:
         if self._policies_missing_for(self.awaiting_policies_for):
@@ -409,7 +424,9 @@ class CoordinatorProtocol:
         final_trial = records[-1].trial if records else 0     # every learner's last report
         missing = self._policies_missing_for(final_trial, final=True)
         unplayed = [t for t in self.played if t not in self.outcomes]
-        if missing or unplayed:
+        gone = set(self.missing_since) if self.halt_reason == HALT_PEER_LOST else set()
+        waiting_for = [j for j in missing if f"robot_{j}" not in gone]      # a lost learner sends nothing
+        if waiting_for or unplayed:
             if now - self.halt_time < FINAL_POLICY_TIMEOUT_S:
                 return []
             if missing:

@@ -17,7 +17,9 @@ is ``play_summary.json`` (the keys of ``liapq play --json``). ``trials.csv``
 is streamed a row per trial to a temporary file that the halt turns into ``trials.csv``,
 so memory does not grow with the number of trials. Every peer's heartbeat is watched (QoS
 liveliness): a peer whose lease expired is reported missing (log and
-``/coordinator/status``), and no halt is declared while one is.
+``/coordinator/status``), and no halt is declared while one is, until it has been missing
+for ``peer_timeout`` seconds: then the halt ``peer_lost`` ends the run with the results so
+far and the coordinator exits with status 3.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from std_msgs.msg import Float64MultiArray, Int64MultiArray, String
 
 from ..core.errors import OutputWriteError, ParameterError
 from ..core.parameters import COORDINATOR, budget_from_parameters, game_from_parameters
-from ..core.referee import HALT_INTERRUPTED, TrialReferee
+from ..core.referee import HALT_INTERRUPTED, HALT_PEER_LOST, TrialReferee
 from ..core.results import PLAY_SUMMARY_JSON, TrialsCsvWriter, write_json, write_summary
 from ..lockstep.checks import protocol_parameters_json
 from ..lockstep.coordinator import CoordinatorProtocol, Finish, Halt, StartTrial
@@ -41,7 +43,7 @@ from ..messages import (CoordinatorHeartbeat, decode_policy, decode_report, deco
 from .base import STATUS_PERIOD_S, ProtocolNode
 from .parameters import declare_from_schema
 from .peers import PeerPresence, accept_learner_heartbeat
-from .runtime import run_node
+from .runtime import EXIT_PEER_LOST, run_node
 from .topics import (COORDINATOR_HEARTBEAT_TOPIC, COORDINATOR_STATUS_TOPIC, GAME_TOPIC, HALT_TOPIC,
                      HEARTBEAT_PERIOD_S, HEARTBEAT_QOS, LATCHED_QOS, LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS,
                      TRIAL_OUTCOME_TOPIC, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC, robot_topic)
@@ -145,6 +147,8 @@ class CoordinatorNode(ProtocolNode):
                 self.trials_csv = None
                 write_summary(self.output_dir, finish.summary)
             self.get_logger().info("summary " + json.dumps(finish.summary.to_json_dict()))
+            if finish.summary.halt_reason == HALT_PEER_LOST:
+                self.exit_code = EXIT_PEER_LOST
         self.done = True
 
     # ----------------------------------------------------------------------------------

@@ -23,9 +23,12 @@ from .dds import default_discovery_range, default_fastdds_profile, ros_start_err
 from .parameters import built_in_game_note, precheck_parameter_files
 
 #: Exit statuses of every node: 0 at the halt or on a signal, 1 when ROS cannot start or a
-#: result cannot be written, 2 on a configuration mistake, 3 when the coordinator was missing
-#: for ``coordinator_timeout`` (a world or learner; a learner saved its tables first).
+#: result cannot be written, 2 on a configuration mistake, 3 when a peer it needs was missing
+#: too long: the coordinator for ``coordinator_timeout`` (a world or learner; a learner saved
+#: its tables first), or the world or a learner for the coordinator's ``peer_timeout`` (the
+#: coordinator wrote the results so far).
 EXIT_OK, EXIT_ERROR, EXIT_BAD_PARAMETER, EXIT_COORDINATOR_LOST = 0, 1, 2, 3
+EXIT_PEER_LOST = EXIT_COORDINATOR_LOST
 #: The spin loop wakes at least this often, to see a stop request or the node's end.
 SPIN_TIMEOUT_S = 0.1
 
