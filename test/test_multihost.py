@@ -165,6 +165,18 @@ def test_a_killed_run_leaves_nothing_after_the_next_cleanup(tmp_path):
     assert not any(tag in name for name in _netns_names() | _link_names())
 
 
+def _left_behind(before: set[str]) -> list[str]:
+    """Return the namespaces and links made since ``before`` by no live process (another test run's stay)."""
+    from liapq_ros.multihost import _LINK_RE, _NETNS_RE
+
+    left = []
+    for name in sorted((_netns_names() | _link_names()) - before):
+        match = _NETNS_RE.match(name) or _LINK_RE.match(name)
+        if match is None or not Path(f"/proc/{match.group(1)}").exists():
+            left.append(name)
+    return left
+
+
 def test_the_user_script_runs_the_graph_on_hosts_and_removes_them(tmp_path, tmp_path_factory):
     skip_unless_multihost_possible()
     before = _netns_names() | _link_names()
@@ -178,7 +190,7 @@ def test_the_user_script_runs_the_graph_on_hosts_and_removes_them(tmp_path, tmp_
     assert "world: 10.231.0.1" in result.stderr and "packets dropped" in result.stderr
     local = in_process_run(tmp_path_factory.getbasetemp(), [DEFAULT_GAME, *ROBOT_FILES], ("max_trials=50",))
     assert_same_run(out, local)
-    assert _netns_names() | _link_names() <= before      # nothing of it is left
+    assert not _left_behind(before)       # nothing of it is left
     bad = subprocess.run([sys.executable, "-m", "liapq_ros.multihost", "run", "--loss", "2"], capture_output=True,
                          text=True, cwd=REPO, timeout=60)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "--loss" in bad.stderr, bad.stderr
