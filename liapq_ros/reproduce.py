@@ -1,4 +1,5 @@
-"""``liapq reproduce``: the paper's Figures 2 and 3, the side studies and ``results.md``.
+"""
+``liapq reproduce``: the paper's Figures 2 and 3, the side studies and ``results.md``.
 
     liapq reproduce [--figure 2|3|all] [--seeds N] [--jobs N] [--out DIR] [--quick]
 
@@ -71,7 +72,8 @@ def spec_digest(spec: RunSpec) -> str:
 
 
 class Progress:
-    """One line per finished run on stderr; on a terminal also a status line kept below them.
+    """
+    One line per finished run on stderr; on a terminal also a status line kept below them.
 
     The status line (runs done / total, runs in progress, elapsed, time left) is drawn from
     the start and refreshed every half second; it is shown only when ``stream`` is a
@@ -190,9 +192,12 @@ class Cancelled(Exception):
 
 
 class StopSignals:
-    """While active (main thread), SIGINT and SIGTERM only set :attr:`signum`; the loops
-    that wait for workers look at it and stop. Nothing is interrupted half way (a cache
-    entry, a file being written by the main process)."""
+    """
+    While active (main thread), SIGINT and SIGTERM only set :attr:`signum`.
+
+    The loops that wait for workers look at it and stop. Nothing is interrupted half way (a
+    cache entry, a file being written by the main process).
+    """
 
     def __init__(self) -> None:
         self.signum: int | None = None
@@ -221,7 +226,8 @@ class StopSignals:
 
 def run_all(specs: Sequence[RunSpec], jobs: int, data_dir: Path, cache_dir: Path | None,
             stop: StopSignals | None = None) -> tuple[list[RunOutcome], int]:
-    """Every run, in worker processes (the expensive ones first). Returns (outcomes, reused).
+    """
+    Run every spec in worker processes (the expensive ones first); return (outcomes, reused).
 
     Raises :class:`Cancelled` when ``stop`` saw a signal: the workers are gone by then and
     the temporary files of their runs removed; the runs finished before stay in the cache.
@@ -282,7 +288,7 @@ _WORKER_STOP_GRACE_S = 2.0
 
 
 def _worker_main(conn, data_dir: str) -> None:  # pragma: no cover - runs in the worker process
-    """A worker: run the specs the main process sends, send each outcome back; None ends it."""
+    """Serve as a worker: run the specs the main process sends, send each outcome back; None ends it."""
     # A terminal's Ctrl-C reaches the whole process group: the main process decides what
     # happens (it stops the workers with SIGTERM, whose default action ends them at once).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -318,7 +324,8 @@ class _Worker:
 
 
 class WorkerPool:
-    """``jobs`` worker processes that the main process feeds one run at a time.
+    """
+    ``jobs`` worker processes that the main process feeds one run at a time.
 
     Each worker has its own pipe (no shared queue, no lock a killed worker could hold),
     so the pool can always be stopped: :meth:`stop` sends SIGTERM to every worker, then

@@ -1,4 +1,5 @@
-"""The paper reproduction (``liapq reproduce``): runs, analysis, figures and the report.
+"""
+The paper reproduction (``liapq reproduce``): runs, analysis, figures and the report.
 
 Nothing here changes the algorithm: every run goes through the core's in-process engine.
 """

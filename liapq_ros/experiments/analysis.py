@@ -1,4 +1,5 @@
-"""Numbers of the report, computed from the runs' outcomes (nothing here runs a learner).
+"""
+Numbers of the report, computed from the runs' outcomes (nothing here runs a learner).
 
 Definitions (also stated in the report):
 
@@ -69,7 +70,7 @@ def is_good(checkpoint: Checkpoint) -> bool:
 
 def first_reaching(checkpoints: Sequence[Checkpoint], threshold: float, good: bool = False,
                    sustained: bool = False) -> Checkpoint | None:
-    """The first checkpoint with V^pi >= threshold (and good), optionally for good."""
+    """Return the first checkpoint with V^pi >= threshold (and good if ``good``); ``sustained``: from then on."""
     ok = [c.v_pi >= threshold - 1e-12 and (not good or is_good(c)) for c in checkpoints]
     if sustained:
         # Only the run's last checkpoint satisfying it says nothing about staying there:
@@ -199,7 +200,7 @@ def quality_match(liapq: Sequence[RunOutcome], iapq: Sequence[RunOutcome]) -> li
 
 
 def gap_targets_iterations(runs: Sequence[RunOutcome], gap: float) -> list[Value]:
-    """Iterations to the first good checkpoint with V^pi >= V* - gap, per run."""
+    """Return, per run, the iterations to the first good checkpoint with V^pi >= V* - gap."""
     out = []
     for r in runs:
         if r.v_star is None:
@@ -209,7 +210,7 @@ def gap_targets_iterations(runs: Sequence[RunOutcome], gap: float) -> list[Value
 
 
 def fmt(value: Value | None, digits: int = 0, thousands: bool = True) -> str:
-    """A number for the report: '12,345', '0.27711', '> 500,000', 'n/a'."""
+    """Format a number for the report: '12,345', '0.27711', '> 500,000', 'n/a'."""
     if value is None:
         return "n/a"
     if isinstance(value, Censored):

@@ -61,7 +61,7 @@ def config_game(name: str) -> GridGame:
 
 
 def corridor_game(length: int, p: float, side: int = 2) -> GridGame:
-    """A one-cell-wide corridor of ``length`` cells between two open 3-high areas ``side`` wide."""
+    """Return a one-cell-wide corridor of ``length`` cells between two open 3-high areas ``side`` wide."""
     width = length + 2 * side
     walls = {(x, y) for x in range(side, side + length) for y in (0, 2)}
     return GridGame(width, 3, ((0, 1), (width - 1, 1)), ((width - 1, 1), (0, 1)), obstacles=frozenset(walls),
@@ -69,7 +69,7 @@ def corridor_game(length: int, p: float, side: int = 2) -> GridGame:
 
 
 def door_game(width: int, height: int, door_x: int, p: float) -> GridGame:
-    """A wall across the middle row with one door; robots from the bottom corners to the opposite top ones."""
+    """Return a wall across the middle row with one door: robots from the bottom corners to the opposite top ones."""
     wall_y = height // 2
     walls = {(x, wall_y) for x in range(width) if x != door_x}
     return GridGame(width, height, ((0, 0), (width - 1, 0)), ((width - 1, height - 1), (0, height - 1)),
@@ -77,7 +77,7 @@ def door_game(width: int, height: int, door_x: int, p: float) -> GridGame:
 
 
 def pocket_game(length: int, pocket_x: int, p: float) -> GridGame:
-    """A corridor of ``length`` cells with one side pocket above ``pocket_x``; the robots swap ends."""
+    """Return a corridor of ``length`` cells with one side pocket above ``pocket_x``; the robots swap ends."""
     walls = {(x, 1) for x in range(length) if x != pocket_x}
     return GridGame(length, 2, ((0, 0), (length - 1, 0)), ((length - 1, 0), (0, 0)), obstacles=frozenset(walls),
                     success_probability=p)

@@ -144,7 +144,8 @@ def coordination_section(groups: dict, plan, figures_dir_name: str = "figures") 
                 it = median([r.iapq_iterations_good for r in rows])
                 ratio = median([r.speedup_good for r in rows])
                 add(f"- IAPQ's iterations to the halted LIAPQ (ε = {eps:g}) team's V^π(s0) with P(reach) ≥ 0.99, "
-                    f"first checkpoint: median {_int(it)} against LIAPQ's {_int(_median([r.liapq_iterations for r in rows]))} "
+                    f"first checkpoint: median {_int(it)} "
+                    f"against LIAPQ's {_int(_median([r.liapq_iterations for r in rows]))} "
                     f"to its halt (ratio {_ratio(ratio)}; {len(rows)} seeds; IAPQ's budget "
                     f"{iapq.runs[0].spec.max_trials:,} trials).")
         pictures = [r for st in settings.values() for r in st.runs if r.picture_path]

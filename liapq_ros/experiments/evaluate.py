@@ -1,4 +1,5 @@
-"""A faster exact evaluation of the learners' greedy joint policy, for frequent checkpoints.
+"""
+A faster exact evaluation of the learners' greedy joint policy, for frequent checkpoints.
 
 It computes exactly what :meth:`liapq_ros.core.referee.TrialReferee.evaluate` computes
 (SPEC section 5): in each joint state each learner plays its greedy action against the

@@ -1,4 +1,5 @@
-"""Independent Q-learners: the reference point that ignores the other robots' actions.
+"""
+Independent Q-learners: the reference point that ignores the other robots' actions.
 
 Each robot learns Q_j(s, a_j) over the *joint state* s and its *own* action only, as if
 the other robots were part of the environment (Claus & Boutilier's "independent

@@ -1,4 +1,5 @@
-"""Which runs ``liapq reproduce`` makes: the figures, the side studies, their budgets.
+"""
+Which runs ``liapq reproduce`` makes: the figures, the side studies, their budgets.
 
 Every budget is here, in one place, and the report prints them. ``quick`` keeps the same
 structure with 3 seeds, small budgets and fewer settings, so that it finishes in a couple
@@ -125,8 +126,11 @@ def liapq_name(eps: float) -> str:
 
 
 def scale_layout(width: int, height: int, robots: int):
-    """Starts and goals of the scale study: the paper's crossing, stretched to the grid;
-    a third robot crosses both paths vertically in the middle column."""
+    """
+    Return the starts and goals of the scale study: the paper's crossing, stretched to the grid.
+
+    A third robot crosses both paths vertically in the middle column.
+    """
     gy = height // 2
     starts = [(0, 0), (width - 1, 0)]
     goals = [(width - 1, gy), (0, gy)]
@@ -193,7 +197,7 @@ def build_runs(plan: Plan) -> list[RunSpec]:
 
 
 def coordination_runs(plan: Plan) -> list[RunSpec]:
-    """The coordination study (``experiments/coordination.py``): config scenarios, variants, ablation."""
+    """Return the coordination study's runs (``experiments/coordination.py``): scenarios, variants, ablation."""
     specs: list[RunSpec] = []
     budget = dict(max_trials=plan.coordination_max_trials, max_iterations=plan.coordination_max_iterations)
     for name in plan.coordination_scenarios:
@@ -227,7 +231,7 @@ def coordination_runs(plan: Plan) -> list[RunSpec]:
 
 
 def estimated_cost(spec: RunSpec) -> float:
-    """A rough relative cost, to start the longest runs first (better use of the workers)."""
+    """Return a rough relative cost, to start the longest runs first (better use of the workers)."""
     if spec.group.startswith("coordination"):
         if spec.num_robots > 2:
             return 300.0 / (spec.epsilon ** 0.5 if spec.algorithm == "liapq" else 0.5)

@@ -1,5 +1,8 @@
-"""The figures of the report (matplotlib, Agg backend): curves are medians over seeds with
-the interquartile band; LIAPQ halts are marked per seed."""
+"""
+The figures of the report (matplotlib, Agg backend).
+
+Curves are medians over seeds with the interquartile band; LIAPQ halts are marked per seed.
+"""
 
 from __future__ import annotations
 
@@ -170,7 +173,8 @@ def value_figure(path: Path, title: str, settings: Sequence[SettingStats], v_sta
 
 
 def sweep_figure(path: Path, rows: Sequence[dict]) -> None:
-    """Halting trials of LIAPQ under each reading (one-factor-at-a-time), per p and epsilon.
+    """
+    Draw the halting trials of LIAPQ under each reading (one-factor-at-a-time), per p and epsilon.
 
     ``rows``: dicts with variant, p, eps, trials (list over seeds), halted (list of bools).
     """
@@ -209,7 +213,8 @@ def sweep_figure(path: Path, rows: Sequence[dict]) -> None:
 
 
 def scale_figure(path: Path, rows: Sequence[dict]) -> None:
-    """LIAPQ cost against the joint state space: iterations, states visited, memory, wall.
+    """
+    Draw LIAPQ's cost against the joint state space: iterations, states visited, memory, wall.
 
     ``rows``: dicts with label, robots, joint_states, and per-seed lists iterations,
     known_states, table_mb, wall_s, halted.
@@ -244,7 +249,7 @@ def scale_figure(path: Path, rows: Sequence[dict]) -> None:
 
 
 def init_gain_figure(path: Path, title: str, settings: Sequence[SettingStats], v_star: float) -> None:
-    """The quality gap against iterations for APQ, IAPQ, IQL (and LIAPQ halts)."""
+    """Draw the quality gap against iterations for APQ, IAPQ, IQL (and LIAPQ halts)."""
     plt = _pyplot()
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
     lo = min(c.iterations for s in settings for r in s.runs for c in r.checkpoints if c.iterations > 0)

@@ -27,7 +27,7 @@ class Verdict:
 
 
 def fx(value: Value) -> str:
-    """A speed-up factor: '×1.23', '> ×4.50', 'n/a'."""
+    """Format a speed-up factor: '×1.23', '> ×4.50', 'n/a'."""
     def num(x: float) -> str:
         return f"{x:,.0f}" if x >= 100 else f"{x:.3g}"
 
@@ -70,7 +70,7 @@ def _halting_iterations(stats: SettingStats) -> Value:
 
 
 def _less(a: Value, b: Value) -> bool | None:
-    """a < b with censoring; None when it cannot be decided."""
+    """Return whether a < b with censoring; None when it cannot be decided."""
     if isinstance(a, Censored) and isinstance(b, Censored):
         return None
     if isinstance(a, Censored):
@@ -93,7 +93,8 @@ def _fmt_setting_table(stats_list: Sequence[SettingStats]) -> list[str]:
         v_star = s.runs[0].v_star
         steps_star = s.runs[0].expected_steps_star
         lines.append(
-            f"| {s.setting} | {s.n} | {s.halted}/{s.n} | {fmt(s.med('trials'))} [{fmt(trials_q[0])}–{fmt(trials_q[1])}] "
+            f"| {s.setting} | {s.n} | {s.halted}/{s.n} "
+            f"| {fmt(s.med('trials'))} [{fmt(trials_q[0])}–{fmt(trials_q[1])}] "
             f"| {fmt(s.med('iterations'))} [{fmt(its_q[0])}–{fmt(its_q[1])}] "
             f"| {fmt(float(np.median(v)), 5)} ({fmt(min(v), 5)}) | {fmt(v_star, 5)} "
             f"| {fmt(float(np.median(gaps)), 5) if gaps else 'n/a'} ({fmt(max(gaps), 5) if gaps else 'n/a'}) "
@@ -118,10 +119,12 @@ def _quality_lines(rows: Sequence[QualityMatch]) -> list[str]:
                      f"| {fmt(float(np.median([r.liapq_iterations for r in rows])))} "
                      f"| {fmt(float(np.median([r.liapq_v_pi for r in rows])), 5)} "
                      f"| {sum(r.liapq_good for r in rows)}/{len(rows)} "
-                     f"| {fmt(median([r.iapq_iterations for r in rows]))} | {fmt(median([r.iapq_trials for r in rows]))} "
+                     f"| {fmt(median([r.iapq_iterations for r in rows]))} "
+                     f"| {fmt(median([r.iapq_trials for r in rows]))} "
                      f"| {fmt(median([r.iapq_iterations_sustained for r in rows]))} "
                      f"| {fmt(median([r.iapq_iterations_good for r in rows]))} "
-                     f"| **{fx(median([r.speedup for r in rows]))}** | {fx(median([r.speedup_sustained for r in rows]))} "
+                     f"| **{fx(median([r.speedup for r in rows]))}** "
+                     f"| {fx(median([r.speedup_sustained for r in rows]))} "
                      f"| {fx(median([r.speedup_good for r in rows]))} |")
     return lines
 
@@ -173,7 +176,8 @@ def claim_epsilon(figs: dict[str, SettingStats], probabilities, prefix: str = ""
     return flags, parts
 
 
-def claim_probability(figs: dict[str, SettingStats], epsilons=EPSILONS, prefix: str = "") -> tuple[list[bool], list[str]]:
+def claim_probability(figs: dict[str, SettingStats], epsilons=EPSILONS,
+                      prefix: str = "") -> tuple[list[bool], list[str]]:
     flags, parts = [], []
     for eps in epsilons:
         hi = figs.get(f"{prefix}{p_label(0.99)}/{liapq_name(eps)}")
@@ -194,7 +198,7 @@ def claim_probability(figs: dict[str, SettingStats], epsilons=EPSILONS, prefix: 
 
 
 def claim_tradeoff(figs: dict[str, SettingStats], probabilities, prefix: str = "") -> tuple[list[bool], list[str]]:
-    """eps trades quality for speed: eps=0.1 halts earlier with a gap no smaller; every gap <= eps."""
+    """Check that eps trades quality for speed: eps=0.1 halts earlier with a gap no smaller; every gap <= eps."""
     flags, parts = [], []
     for p in probabilities:
         a = figs.get(f"{prefix}{p_label(p)}/{liapq_name(0.1)}")
@@ -276,9 +280,12 @@ def write_report(plan: Plan, outcomes: Sequence[RunOutcome], command: str, info:
         _seed_text(plan.sweep_seeds) + "; scale: seeds " + _seed_text(plan.scale_seeds) +
         (f" ({_seed_text(plan.scale_seeds_large)} above 8 × 8 and with three robots)" if plan.scale_seeds_large else "")
         + ".")
+    reused = ("; " + str(info["reused"]) + " runs reused from the cache (computed by earlier invocations of this "
+              "command with the same run specifications, `LIAPQ_REPRODUCE_CACHE`; their wall times are those of the "
+              "original runs)" if info.get("reused") else "")
     add(f"- Runs: {len(outcomes)} ({sum(1 for o in outcomes if o.error)} failed); wall time of the whole command "
         f"{info['wall_s'] / 60:.1f} min with {info['jobs']} worker process(es) on {info['cpus']} CPU(s)"
-        f"{'; ' + str(info['reused']) + ' runs reused from the cache (computed by earlier invocations of this command with the same run specifications, `LIAPQ_REPRODUCE_CACHE`; their wall times are those of the original runs)' if info.get('reused') else ''}. "
+        f"{reused}. "
         f"Sum of the runs' learning wall times {info['learning_s'] / 60:.1f} min, of their V^π checkpoint "
         f"evaluations {info['eval_s'] / 60:.1f} min.")
     speeds = []
@@ -317,9 +324,11 @@ def write_report(plan: Plan, outcomes: Sequence[RunOutcome], command: str, info:
         + f" / {plan.scale_max_wall_time:g} s wall per run.")
     add(f"- V^π(s0) checkpoints: the learners' greedy joint policy (SPEC §5) is evaluated exactly on the joint "
         f"model at log-spaced trials (trial 10, then ×10^(1/{plan.checkpoints_per_decade}), i.e. "
-        f"{plan.checkpoints_per_decade} per decade, ≈ {100 * (10 ** (1 / max(1, plan.checkpoints_per_decade)) - 1):.0f}% "
+        f"{plan.checkpoints_per_decade} per decade, "
+        f"≈ {100 * (10 ** (1 / max(1, plan.checkpoints_per_decade)) - 1):.0f}% "
         "apart) and at the end of every run; they are the `v_pi_start` column of the trial CSVs. An *iteration* is "
-        "one learned transition (the paper's footnote 1); *trials*, *iterations* are cumulative from the start of the run.")
+        "one learned transition (the paper's footnote 1); *trials*, *iterations* are cumulative from the start of "
+        "the run.")
     add(f"- A policy is **good** if it reaches the terminal state with probability ≥ {GOOD_REACH} (SPEC §5); "
         "every V^π below is reported with it.")
     add("- **IAPQ iterations to LIAPQ's quality** (per seed k): the cumulative iterations at the first checkpoint "
@@ -375,8 +384,9 @@ def write_report(plan: Plan, outcomes: Sequence[RunOutcome], command: str, info:
         add(f"| {v.claim} | {v.test} | **{v.result}**{note} | {v.numbers} |")
     add("")
     short = ("“up to three times earlier than IAPQ” (first-hit reading)",
-             "“up to three times earlier than IAPQ” (sustained reading)", "“a larger ε stops earlier”", "“p = 0.8 needs more trials and "
-             "explores more joint states”", "“ε is a trade-off”", "“initialization gives a significant gain”")
+             "“up to three times earlier than IAPQ” (sustained reading)", "“a larger ε stops earlier”",
+             "“p = 0.8 needs more trials and explores more joint states”", "“ε is a trade-off”",
+             "“initialization gives a significant gain”")
     for result in ("held", "partly held", "not held", "not checked"):
         names = [n for n, v in zip(short, verdicts) if v.result == result]
         if names:
@@ -542,11 +552,12 @@ def write_report(plan: Plan, outcomes: Sequence[RunOutcome], command: str, info:
             "| joint states visited (median, % of all) | tables MB (median) | peak RSS MB (median) "
             "| learning wall s (median) | V^π(s0) median | V*(s0) | P(reach) worst |")
         add("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-        for setting, s in sorted(scale.items(), key=lambda kv: (kv[1].runs[0].spec.num_robots,
-                                                                 kv[1].runs[0].spec.joint_states)):
+        for setting, s in sorted(scale.items(),
+                                 key=lambda kv: (kv[1].runs[0].spec.num_robots, kv[1].runs[0].spec.joint_states)):
             spec = s.runs[0].spec
             known = s.med("known_states")
-            add(f"| {spec.width} × {spec.height} | {spec.num_robots} | {spec.joint_states:,} | {s.n} | {s.halted}/{s.n} "
+            add(f"| {spec.width} × {spec.height} | {spec.num_robots} | {spec.joint_states:,} | {s.n} "
+                f"| {s.halted}/{s.n} "
                 f"| {fmt(_halting_trials(s))} | {fmt(_halting_iterations(s))} | {fmt(known)} "
                 f"({100 * known / spec.joint_states:.2f}%) | {fmt(s.med('table_bytes') / 1e6, 2)} "
                 f"| {fmt(s.med('peak_rss_mb'), 0)} | {fmt(float(np.median(s.learning_wall())), 1)} "

@@ -1,4 +1,5 @@
-"""One learning run of the reproduction: its specification, its execution, its files.
+"""
+One learning run of the reproduction: its specification, its execution, its files.
 
 A :class:`RunSpec` is everything that defines a run (game, algorithm, parameters, seed,
 budget, checkpoint schedule). :func:`execute_run` runs it through the in-process
@@ -205,8 +206,12 @@ def team_optimum(game: GridGame) -> TeamOptimum | None:
 
 
 def thin_rows(records: Sequence[TrialRecord], keep_extra: set[int]) -> list[int]:
-    """Indices of the trial rows kept in the CSV: the first FULL_ROWS, then a regular
-    stride so that about TARGET_ROWS remain, plus checkpoint trials and the last trial."""
+    """
+    Return the indices of the trial rows kept in the CSV.
+
+    The first FULL_ROWS, then a regular stride so that about TARGET_ROWS remain, plus
+    checkpoint trials and the last trial.
+    """
     n = len(records)
     if n <= FULL_ROWS + TARGET_ROWS:
         return list(range(n))
@@ -219,7 +224,8 @@ def thin_rows(records: Sequence[TrialRecord], keep_extra: set[int]) -> list[int]
 
 
 def trial_csv_text(records: Sequence[TrialRecord], kept: Sequence[int]) -> tuple[str, dict]:
-    """The per-trial CSV (the core's columns plus the window mean length), and its arrays.
+    """
+    Return the per-trial CSV (the core's columns plus the window mean length), and its arrays.
 
     ``window_trials`` and ``window_mean_length`` describe the trials since the previous
     kept row (this one included), so averages over any range of rows are exact.
@@ -300,8 +306,8 @@ def execute_run(spec: RunSpec, data_dir: str | None) -> RunOutcome:
                                       tuple(r.solved_states for r in reports)))
 
     optimum = team_optimum(game)
-    summary, final_evaluation = drive(engine, progress, lambda: _final_evaluation(evaluator, game, learners,
-                                                                                 engine.referee), optimum)
+    summary, final_evaluation = drive(engine, progress,
+                                      lambda: _final_evaluation(evaluator, game, learners, engine.referee), optimum)
     records = engine.referee.records
     # The final evaluation closes the checkpoint series.
     final = Checkpoint(summary.trials, summary.iterations, summary.v_pi_start, summary.expected_steps_pi,
@@ -362,7 +368,8 @@ def _final_evaluation(evaluator, game, learners, referee):
 
 
 def drive(engine: Engine, progress, evaluate, optimum: TeamOptimum | None) -> tuple[RunSummary, PolicyEvaluation]:
-    """:meth:`Engine.run` without its final evaluation by the core's evaluator.
+    """
+    Run :meth:`Engine.run`'s loop without its final evaluation by the core's evaluator.
 
     The same loop over the engine's trials and the referee's decisions; the final V^pi(s0)
     comes from ``evaluate()`` (the fast evaluator, same definition, same values), which
@@ -399,7 +406,7 @@ def run_worker(spec: RunSpec, data_dir: str | None) -> RunOutcome:
 
 
 def failed_outcome(spec: RunSpec, error: str) -> RunOutcome:
-    """The outcome of a run that did not finish: ``error`` says why (its first line is shown)."""
+    """Return the outcome of a run that did not finish: ``error`` says why (its first line is shown)."""
     nan = float("nan")
     return RunOutcome(spec=spec, halt_reason="error", halted=False, trials=0, iterations=0, v_star=None,
                       expected_steps_star=None, v_pi=nan, expected_steps_pi=nan, reach_probability_pi=nan,
