@@ -115,7 +115,7 @@ def across_hosts(out: Path, max_trials: int, loss: float, domain: int, profile: 
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--losses", default="0,0.05,0.2", help="comma-separated loss probabilities")
     parser.add_argument("--max-trials", type=int, default=0, help="trial budget (0: to the halt)")

@@ -51,7 +51,7 @@ def measure_graph(trials: int, algorithm: str, domain_id: int) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument("--trials", type=int, default=1500, help="trial budget of the graph run")
     parser.add_argument("--algorithm", default="iapq", choices=("iapq", "liapq", "apq"))
     parser.add_argument("--baseline-seconds", type=float, default=10.0)

@@ -403,8 +403,10 @@ def test_hosts_cut_off_for_5_s_and_30_s_are_noticed_and_the_run_goes_on(network_
     halted = graph.log.first("coordinator", r"halt:")
     assert halted is not None and halted > report[-1]["healed"]
     for entry in report:
+        # Timed from the moment every rule was in place (a loaded machine took up to 3.5 s to set
+        # them; the printed times count from before the first one, an upper bound).
         for watcher, seconds in entry["noticed_s"].items():
-            assert seconds < DETECTION_BOUND_S, (watcher, entry)
+            assert seconds - entry["setting_s"] < DETECTION_BOUND_S, (watcher, entry)
     summary = read_summary(out)
     assert summary["halt_reason"] == "all_start_states_solved"
     assert abs(summary["v_pi_start"] - summary["v_star_start"]) <= VALUE_BOUND, summary
@@ -427,6 +429,7 @@ def test_a_coordinator_cut_off_for_good_ends_the_world_and_the_learners(network_
         graph.wait_trials(100, timeout=180)
         cut = time.time()
         network.cut("coordinator")
+        in_place = time.time()
         peers = {name: proc for name, proc in graph.procs.items() if name not in ("coordinator", "observer")}
         graph.wait_for(lambda: all(proc.poll() is not None for proc in peers.values()), 60,
                        "the world and the learners to give up on the coordinator", coordinator_may_exit=True)
@@ -437,7 +440,7 @@ def test_a_coordinator_cut_off_for_good_ends_the_world_and_the_learners(network_
         graph.stop()
     assert codes == {"world": 3, "robot_0/learner": 3, "robot_1/learner": 3}, graph.log.text()
     for name, when in notices.items():
-        assert when is not None and when - cut < DETECTION_BOUND_S, (name, notices, cut)
+        assert when is not None and when - in_place < DETECTION_BOUND_S, (name, notices, cut, in_place)
         assert graph.log.first(name, r"missing for .* \(coordinator_timeout\): exiting with status 3") is not None
     for j in (0, 1):        # what they learned is kept (the last checkpoint, or the one saved at the exit)
         assert (out / f"robot_{j}_tables.npz").is_file(), graph.log.text(f"robot_{j}/learner")
