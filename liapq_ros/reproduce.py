@@ -18,14 +18,15 @@ and die with the main process (``PR_SET_PDEATHSIG``) if it is killed outright.
 Environment (not options, so that the command line stays the one in the report):
 
 * ``LIAPQ_REPRODUCE_CACHE=DIR``: keep each run's outcome in DIR, keyed by its full
-  specification, and reuse it when the same run is asked for again (the report counts
-  reused runs). Results are deterministic functions of the specification, except wall
-  times.
+  specification and the engine's behaviour (:func:`engine_version`), and reuse it when the
+  same run is asked for again of the same engine (the report counts reused runs). Results
+  are deterministic functions of the specification and the engine, except wall times.
 """
 
 from __future__ import annotations
 
 import csv
+import functools
 import gzip
 import hashlib
 import io
@@ -432,8 +433,34 @@ class WorkerPool:
         self.workers.clear()
 
 
+#: The engine's recorded behaviour: every scenario's run fingerprint (benchmarks/fingerprint_core.py),
+#: which the test suite checks the engine against (test/test_core_fingerprints.py).
+FINGERPRINT_BASELINE = Path(__file__).resolve().parents[1] / "benchmarks" / "fingerprint_core_baseline.json"
+
+
+@functools.lru_cache(maxsize=None)
+def engine_version() -> str:
+    """
+    Return what a cached outcome must have been computed by, besides its specification.
+
+    The hash of the engine's fingerprint baseline: an engine whose runs change gets a new
+    baseline (the suite fails until it has one), so a cached outcome of another engine is
+    never taken for this one's, while a change that leaves every run bit for bit the same
+    (speed, style) keeps the cache. Without the baseline (an installed package, no source
+    tree) the hash of the core's and the experiments' source files stands in.
+    """
+    digest = hashlib.sha256()
+    if FINGERPRINT_BASELINE.is_file():
+        digest.update(FINGERPRINT_BASELINE.read_bytes())
+    else:
+        package = Path(__file__).resolve().parent
+        for path in sorted([*package.glob("core/*.py"), *package.glob("experiments/*.py")]):
+            digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()[:12]
+
+
 def _cache_path(cache_dir: Path, spec: RunSpec) -> Path:
-    return cache_dir / f"{spec_digest(spec)}.pkl"
+    return cache_dir / f"{spec_digest(spec)}-e{engine_version()}.pkl"
 
 
 def _cache_load(cache_dir: Path | None, spec: RunSpec) -> RunOutcome | None:

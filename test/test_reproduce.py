@@ -263,3 +263,24 @@ def test_plan_full_and_quick_shapes():
     assert {s.success_probability for s in only2 if s.group != "scale"} == {0.99}
     quick = quick_specs()
     assert len({s.seed for s in quick if s.group == "figures"}) == 3
+
+
+def test_the_cache_keeps_outcomes_of_this_engine_only(tmp_path, monkeypatch):
+    from liapq_ros import reproduce
+
+    spec = build_runs(make_plan(True, "2", 1))[0]
+    baseline = tmp_path / "fingerprint_core_baseline.json"
+    monkeypatch.setattr(reproduce, "FINGERPRINT_BASELINE", baseline)
+
+    def path_for(content: str) -> Path:
+        baseline.write_text(content)
+        reproduce.engine_version.cache_clear()
+        return reproduce._cache_path(tmp_path / "cache", spec)
+
+    try:
+        first = path_for('{"paper_liapq": "228dfeff"}')
+        assert path_for('{"paper_liapq": "228dfeff"}') == first       # the same runs: the same entry
+        assert path_for('{"paper_liapq": "0badc0de"}') != first       # an engine whose runs changed: not reused
+        assert first.name.startswith(reproduce.spec_digest(spec))
+    finally:
+        reproduce.engine_version.cache_clear()
