@@ -19,7 +19,6 @@ from __future__ import annotations
 from .draws import NumpyDraws, draws_for
 from .errors import ParameterError
 
-from collections import deque
 from typing import Sequence
 
 import numpy as np
@@ -54,14 +53,18 @@ class OpponentHistory:
     """
     H_j(s): a bounded window of the others' joint actions with running counts.
 
-    ``counts[a_-j]`` (a list) is how often a_-j occurs in the window. The empirical
-    distribution is cached until the next :meth:`record`; do not modify it.
+    ``window`` is a list, oldest first, of at most ``memory`` entries (a list, not a
+    ``deque(maxlen=memory)``: cheaper to make, one per joint state, and to index, as the
+    sampling does; dropping the oldest of ten entries costs nothing). ``counts[a_-j]`` (a
+    list) is how often a_-j occurs in the window. The empirical distribution is cached
+    until the next :meth:`record`; do not modify it.
     """
 
-    __slots__ = ("window", "counts", "_distribution")
+    __slots__ = ("window", "counts", "memory", "_distribution")
 
     def __init__(self, memory: int, num_other_actions: int):
-        self.window: deque[int] = deque(maxlen=memory)
+        self.window: list[int] = []
+        self.memory = memory
         self.counts: list[int] = [0] * num_other_actions
         self._distribution: np.ndarray | None = None
 
@@ -70,10 +73,10 @@ class OpponentHistory:
 
     def record(self, other_action: int) -> None:
         window, counts = self.window, self.counts
-        if len(window) == window.maxlen:
-            counts[window[0]] -= 1
         window.append(other_action)
         counts[other_action] += 1
+        if len(window) > self.memory:
+            counts[window.pop(0)] -= 1          # the oldest entry leaves the window
         self._distribution = None
 
     def distribution(self) -> np.ndarray:
@@ -173,12 +176,17 @@ class AdaptivePlay:
             draws = self._draws = draws_for(rng)
         return self.sample_with(history, num_other_actions, draws)
 
+    def sample_coding(self, num_other_actions: int) -> "_SampleCoding":
+        """Return the coding of the samples over ``num_other_actions`` joint actions of the others (made once)."""
+        coding = self._sample_codings.get(num_other_actions)
+        if coding is None:
+            coding = self._sample_codings[num_other_actions] = _SampleCoding(num_other_actions, self.sample_size)
+        return coding
+
     def sample_with(self, history: OpponentHistory, num_other_actions: int, draws: NumpyDraws) -> np.ndarray:
         """Return :meth:`draw_sample` with the draws of ``draws`` (``liapq_ros.core.draws``)."""
         sample_size, window = self.sample_size, history.window
-        coding = self._sample_codings.get(num_other_actions)
-        if coding is None:
-            coding = self._sample_codings[num_other_actions] = _SampleCoding(num_other_actions, sample_size)
+        coding = self.sample_coding(num_other_actions)
         # The sample's counts as one integer: sum over the picks of 2^(bits * a_-j).
         increments, key = coding.increments, 0
         for i in draws.choice_picks(len(window), sample_size):

@@ -87,6 +87,10 @@ class LearnerConfig:
             raise ParameterError("sample_size", f"must be at most memory={self.memory}, got {self.sample_size}")
 
 
+#: Pr_j(Z | s, a_j) of a new record (copied: ``np.ones`` costs more than a copy).
+_ONES = np.ones(NUM_ACTIONS)
+
+
 class StateRecord:
     """Everything agent j has learned in one joint state s."""
 
@@ -98,7 +102,7 @@ class StateRecord:
         self.updates = np.zeros(initial_q.shape, dtype=np.int64)    # n(s, a)
         self.total_updates = 0
         self.history = OpponentHistory(memory, initial_q.shape[1])  # H_j(s)
-        self.new_successor_probability = np.ones(NUM_ACTIONS)      # Pr_j(Z | s, a_j)
+        self.new_successor_probability = _ONES.copy()               # Pr_j(Z | s, a_j), all 1
         # transitions[a_j][s'][a_-j] = how often s -> s' followed the joint action (a_j, a_-j);
         # with ``updates`` and ``reward_sums`` it is the learner's empirical model of s.
         self.transitions: list[dict[int, dict[int, int]]] = [{} for _ in range(NUM_ACTIONS)]
@@ -160,6 +164,12 @@ class AdaptivePlayQLearner:
         self._cells = game.num_cells
         self._cell_weight = game.num_cells ** self.robot
         self._robot_weight = NUM_ACTIONS ** self.robot
+        #: split_action of every joint action, precomputed (4^n pairs)
+        self._splits = [self.split_action(a) for a in range(game.num_joint_actions)]
+        #: initial_q of every own cell (views of ``_initial_rows``)
+        self._initial_by_cell = list(self._initial_rows)
+        #: the coded sample distributions of AdaptivePlay.sample_with, for ``act``
+        self._sample_coding = self.strategy.sample_coding(self.num_other_actions)
         self._terminal = game.terminal_state
         self._discount = game.discount
         self._memory = config.memory
@@ -240,7 +250,13 @@ class AdaptivePlayQLearner:
             if utilities is None:
                 utilities = record.utilities = record.q.dot(record.history.distribution()).tolist()
         else:
-            sample = self.strategy.sample_with(record.history, self.num_other_actions, draws)
+            coding = self._sample_coding     # self.strategy.sample_with(H_j(s), K, draws), inlined
+            increments, window, key = coding.increments, record.history.window, 0
+            for i in draws.choice_picks(len(window), self._sample_size):
+                key += increments[window[i]]
+            sample = coding.distributions.get(key)
+            if sample is None:
+                sample = coding.distribution(key)
             utilities = record.q.dot(sample).tolist()
         best_value = max(utilities)                    # break_ties_with(utilities, draws), inlined
         threshold = best_value - TIE_TOLERANCE
@@ -259,18 +275,17 @@ class AdaptivePlayQLearner:
         """
         records = self.records
         record = records.get(state)
-        if record is None:
-            record = records[state] = StateRecord(self.initial_q(state), self._memory)
-        w = self._robot_weight                       # self.split_action(joint_action), inlined
-        own = (joint_action // w) % NUM_ACTIONS
-        others = joint_action % w + (joint_action // (w * NUM_ACTIONS)) * w
+        if record is None:                           # self.initial_q(state), inlined
+            initial = self._initial_by_cell[(state // self._cell_weight) % self._cells]
+            record = records[state] = StateRecord(initial, self._memory)
+        own, others = self._splits[joint_action]     # self.split_action(joint_action)
         if record_history:
             history = record.history                  # record.history.record(others), inlined
             window, counts = history.window, history.counts
-            if len(window) == window.maxlen:
-                counts[window[0]] -= 1
             window.append(others)
             counts[others] += 1
+            if len(window) > self._memory:
+                counts[window.pop(0)] -= 1
             history._distribution = None
         record.utilities = None          # the window changed (s' may be s)
         if next_state == self._terminal:
@@ -292,7 +307,7 @@ class AdaptivePlayQLearner:
         q[own, others] = (1.0 - alpha) * q.item(own, others) + alpha * target
         updates[own, others] = n + 1
         record.total_updates += 1
-        record.utilities = None
+        record.utilities = None          # again: s' = s computed them from the old Q above
         reward_sums = record.reward_sums
         reward_sums[own, others] = reward_sums.item(own, others) + reward
         # The observed transition and Pr_j(Z | s, a_j) <- (1 - mu) Pr + mu [s' is new for (s, a_j)].
@@ -617,23 +632,26 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         if record is None:
             return None
         backups = np.full(record.q.shape, np.nan)
-        for own, other, value in self._backups(record):
-            backups[own, other] = value
+        for index, value in self._backups(record):     # flat index a_j * K + a_-j
+            backups.flat[index] = value
         return backups
 
-    def _backups(self, record: StateRecord) -> list[tuple[int, int, float]]:
+    def _backups(self, record: StateRecord) -> list[tuple[int, float]]:
         """
-        (a_j, a_-j, B) of every observed joint action (n(s, a) > 0) of ``record``, row by row.
+        (a_j * K + a_-j, B) of every observed joint action (n(s, a) > 0) of ``record``.
 
+        K is the number of the others' joint actions (the flat index into the (4, K) tables).
         In Python floats, in the order of operations of the array expressions
         ``expected[a] += n(s, a, s') V_j(s')`` (over the transitions in their order, from
-        0.0) and ``(reward_sums + gamma * expected) / n(s, a)``: the same IEEE results.
+        0.0) and ``(reward_sums + gamma * expected) / n(s, a)``: the same IEEE results. The
+        observed joint actions are those met in the transitions (``observe`` counts a joint
+        action in ``updates`` and in ``transitions`` together), in the order met there.
         """
         records, terminal, width = self.records, self._terminal, self.num_other_actions
         values: dict[int, float] = {}          # V_j(s') of the successors met so far
         expected: dict[int, float] = {}        # by flat index a_j * width + a_-j
-        for own, successors in enumerate(record.transitions):
-            row = own * width
+        row = 0
+        for successors in record.transitions:
             for nxt, others in successors.items():
                 v = values.get(nxt)
                 if v is None:                  # self.state_value(nxt), inlined
@@ -653,13 +671,10 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
                 for other, count in others.items():
                     key = row + other
                     expected[key] = expected.get(key, 0.0) + count * v
+            row += width
         gamma = self._discount
-        reward_sums, updates = record.reward_sums, record.updates
-        backups = []
-        for i in np.flatnonzero(updates).tolist():        # n(s, a) > 0, row by row
-            own, other = divmod(i, width)
-            backups.append((own, other, (reward_sums.item(i) + gamma * expected.get(i, 0.0)) / updates.item(i)))
-        return backups
+        reward_sums, updates = record.reward_sums.item, record.updates.item     # item(flat index)
+        return [(i, (reward_sums(i) + gamma * e) / updates(i)) for i, e in expected.items()]
 
     def bellman_error(self, state: int) -> float:
         """Return LRTDP's residual |V_j(s) - max_a sum Pi_hat B(s, a, .)| on the empirical model."""
@@ -668,8 +683,8 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
             return 0.0
         # B where observed, Q elsewhere: np.where(np.isnan(model_backups), q, model_backups)
         backed_up = record.q.copy()
-        for own, other, value in self._backups(record):
-            backed_up[own, other] = value
+        for index, value in self._backups(record):     # flat index a_j * K + a_-j
+            backed_up.flat[index] = value
         return abs(self.state_value(state) - max(backed_up.dot(record.history.distribution()).tolist()))
 
     def backup(self, state: int) -> None:
@@ -678,8 +693,8 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         if record is None:
             return
         q = record.q
-        for own, other, value in self._backups(record):     # all computed before any is set
-            q[own, other] = value
+        for index, value in self._backups(record):     # all computed before any is set
+            q.flat[index] = value                      # flat index a_j * K + a_-j
         record.utilities = None
         record.summary = record.greedy_successors = None
         self._reachable.changed_states.add(state)
