@@ -395,3 +395,33 @@ def test_from_flat():
     with pytest.raises(ParameterError) as info:
         GridGame.from_flat(4, 2, [0, 0, 3], [3, 1, 0, 1])
     assert info.value.parameter == "starts"
+
+
+def plain_resolve(current, proposed):
+    """Apply the collision rules of GridGame.resolve without its shortcuts: revert conflicts until none is left."""
+    n, end, collided = len(current), list(proposed), [False] * len(current)
+    while True:
+        conflict = [False] * n
+        for i in range(n):
+            for j in range(i + 1, n):
+                swap = end[i] == current[j] and end[j] == current[i] and end[i] != current[i]
+                if end[i] == end[j] or swap:
+                    conflict[i] = conflict[j] = True
+        reverted = False
+        for k in range(n):
+            if conflict[k]:
+                collided[k] = True
+                if end[k] != current[k]:
+                    end[k], reverted = current[k], True
+        if not reverted:
+            return end, collided
+
+
+@pytest.mark.parametrize("num_robots", [2, 3, 4])
+def test_resolve_shortcuts_are_the_plain_rules(num_robots):
+    game = corridor(8, range(num_robots), range(7, 7 - num_robots, -1))     # resolve reads only the cells
+    rng = np.random.default_rng(num_robots)
+    for _ in range(5000):
+        current = [int(c) for c in rng.integers(0, 4, size=num_robots)]    # a few cells: many conflicts
+        proposed = [c if rng.random() < 0.3 else int(rng.integers(0, 4)) for c in current]
+        assert game.resolve(current, proposed) == plain_resolve(current, proposed), (current, proposed)

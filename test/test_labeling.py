@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from liapq_ros.core.game import GridGame
@@ -336,3 +337,39 @@ def test_unlabeled_learners_never_label():
     assert not report.start_state_solved and report.solved_states == 0
     assert report.proposal == NO_STATE
     assert not agent.is_solved(S3) and agent.is_solved(TERMINAL)
+
+
+# --------------------------------------------------------------------------------------
+# The shortcuts of the labeling are the plain formulas
+# --------------------------------------------------------------------------------------
+def plain_model_backups(learner, state):
+    """B = (reward_sums + gamma * expected) / n(s, a) as numpy arrays, NaN where n(s, a) = 0."""
+    record = learner.records[state]
+    expected = np.zeros(record.q.shape)
+    for own, successors in enumerate(record.transitions):
+        for nxt, others in successors.items():
+            value = learner.state_value(nxt)
+            for other, count in others.items():
+                expected[own, other] += count * value
+    backups = (record.reward_sums + learner.game.discount * expected) / np.where(record.updates > 0, record.updates, 1)
+    return np.where(record.updates > 0, backups, np.nan)
+
+
+@pytest.mark.parametrize("num_robots", [2, 3])
+def test_the_backups_are_the_array_formula_bit_for_bit(num_robots):
+    game = GridGame(4, 3, ((0, 0), (3, 0), (0, 2))[:num_robots], ((3, 1), (0, 1), (3, 2))[:num_robots],
+                    success_probability=0.9)
+    learner = liapq(game)
+    rng = np.random.default_rng(7)
+    states = [int(s) for s in rng.integers(0, game.num_joint_states - 1, size=12)]
+    for _ in range(600):
+        state = states[int(rng.integers(len(states)))]
+        nxt = states[int(rng.integers(len(states)))] if rng.random() < 0.9 else game.terminal_state
+        learner.observe(state, int(rng.integers(game.num_joint_actions)), float(rng.normal()), nxt)
+    for state in learner.records:
+        expected = plain_model_backups(learner, state)
+        assert learner.model_backups(state).tobytes() == expected.tobytes()
+        q = learner.records[state].q.copy()
+        learner.backup(state)
+        backed_up = learner.records[state].q
+        assert backed_up.tobytes() == np.where(np.isnan(expected), q, expected).tobytes()

@@ -236,6 +236,17 @@ class GridGame:
             a, b = end
             if a != b and not (a == current[1] and b == current[0]):
                 return end, collided
+        elif len(set(end)) == n:
+            # No two robots in one cell: without a swap (the test below) there is no conflict.
+            for i in range(n):
+                for j in range(i + 1, n):
+                    if end[i] == current[j] and end[j] == current[i] and end[i] != current[i]:
+                        break
+                else:
+                    continue
+                break
+            else:
+                return end, collided
         while True:
             # Conflicts are found on all pairs at once, then every conflicting robot reverts.
             conflict = [False] * n
@@ -267,7 +278,10 @@ class GridGame:
             proposed.append(moves[c][a] if ok else c)
         end, collided = self.resolve(current, proposed)
         collision_reward, step_reward = self.collision_reward, self.step_reward
-        rewards = tuple(collision_reward if hit else step_reward for hit in collided)
+        if True in collided:
+            rewards = tuple([collision_reward if hit else step_reward for hit in collided])
+        else:
+            rewards = (step_reward,) * len(collided)
         return self.encode_cells(end), rewards
 
     def sample_step(self, state: int, actions: Sequence[int],

@@ -523,6 +523,9 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         self.bellman_labeling = config.labeling == "bellman"
         self.bellman_tolerance = config.epsilon * (1.0 - game.discount)
         self._epsilon, self._delta = config.epsilon, config.delta
+        # OpponentHistory.frequent_count(delta) of a window of each length 0..memory
+        self._frequent_counts = [_frequent_count(length, self.num_other_actions, config.delta)
+                                 for length in range(config.memory + 1)]
         self._relaxation_rows = self.relaxation_q.tolist()                  # Q*_j(s_j, .) per cell
         self._unlearned_summaries: list[LabelingSummary | None] = [None] * game.num_cells
         self.invalidate_reachable()
@@ -580,7 +583,7 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
             # Tr: some a_-j seen after (s, BR_j, s') is frequent, Pi_hat(a_-j) >= delta, i.e. not
             # record.history.frequent(delta).isdisjoint(others), by the counts.
             history = record.history
-            counts, least = history.counts, history.frequent_count(self._delta)
+            counts, least = history.counts, self._frequent_counts[len(history.window)]  # frequent_count(delta)
             successors = []
             for nxt, others in record.transitions[best].items():
                 for other in others:
@@ -641,40 +644,45 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         (a_j * K + a_-j, B) of every observed joint action (n(s, a) > 0) of ``record``.
 
         K is the number of the others' joint actions (the flat index into the (4, K) tables).
-        In Python floats, in the order of operations of the array expressions
-        ``expected[a] += n(s, a, s') V_j(s')`` (over the transitions in their order, from
-        0.0) and ``(reward_sums + gamma * expected) / n(s, a)``: the same IEEE results. The
-        observed joint actions are those met in the transitions (``observe`` counts a joint
-        action in ``updates`` and in ``transitions`` together), in the order met there.
+        B = (reward_sums + gamma * expected) / n(s, a), as the array expression, in Python
+        floats (the same IEEE results), with ``expected`` of :meth:`_expected_values`.
+        """
+        gamma = self._discount
+        reward_sums, updates = record.reward_sums.item, record.updates.item     # item(flat index)
+        return [(i, (reward_sums(i) + gamma * e) / updates(i)) for i, e in self._expected_values(record).items()]
+
+    def _expected_values(self, record: StateRecord) -> dict[int, float]:
+        """
+        Return sum_s' n(s, a, s') V_j(s') of every observed joint action a of ``record``, by flat index.
+
+        In Python floats, in the order of operations of the array expression
+        ``expected[a] += n(s, a, s') V_j(s')`` over the transitions in their order, from 0.0:
+        the same IEEE results. The observed joint actions are those met in the transitions
+        (``observe`` counts a joint action in ``updates`` and in ``transitions`` together),
+        in the order met there.
         """
         records, terminal, width = self.records, self._terminal, self.num_other_actions
-        values: dict[int, float] = {}          # V_j(s') of the successors met so far
         expected: dict[int, float] = {}        # by flat index a_j * width + a_-j
         row = 0
         for successors in record.transitions:
             for nxt, others in successors.items():
-                v = values.get(nxt)
-                if v is None:                  # self.state_value(nxt), inlined
-                    if nxt == terminal:
-                        v = 0.0
+                if nxt == terminal:            # self.state_value(nxt), inlined
+                    v = 0.0
+                else:
+                    next_record = records.get(nxt)
+                    if next_record is None:
+                        v = max(self._unlearned_utilities[(nxt // self._cell_weight) % self._cells])
                     else:
-                        next_record = records.get(nxt)
-                        if next_record is None:
-                            v = max(self._unlearned_utilities[(nxt // self._cell_weight) % self._cells])
-                        else:
-                            utilities = next_record.utilities
-                            if utilities is None:
-                                utilities = next_record.utilities = \
-                                    next_record.q.dot(next_record.history.distribution()).tolist()
-                            v = max(utilities)
-                    values[nxt] = v
+                        utilities = next_record.utilities
+                        if utilities is None:
+                            utilities = next_record.utilities = \
+                                next_record.q.dot(next_record.history.distribution()).tolist()
+                        v = max(utilities)
                 for other, count in others.items():
                     key = row + other
                     expected[key] = expected.get(key, 0.0) + count * v
             row += width
-        gamma = self._discount
-        reward_sums, updates = record.reward_sums.item, record.updates.item     # item(flat index)
-        return [(i, (reward_sums(i) + gamma * e) / updates(i)) for i, e in expected.items()]
+        return expected
 
     def bellman_error(self, state: int) -> float:
         """Return LRTDP's residual |V_j(s) - max_a sum Pi_hat B(s, a, .)| on the empirical model."""
@@ -692,9 +700,13 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         record = self.records.get(state)
         if record is None:
             return
-        q = record.q
-        for index, value in self._backups(record):     # all computed before any is set
-            q.flat[index] = value                      # flat index a_j * K + a_-j
+        # self._backups(record) set in Q (every V_j(s') is computed before any Q is set)
+        expected = self._expected_values(record)
+        gamma = self._discount
+        reward_sums, updates = record.reward_sums.item, record.updates.item     # item(flat index)
+        q = record.q.reshape(-1)                       # a view: q[a_j * K + a_-j] is Q(s, a_j, a_-j)
+        for i, e in expected.items():
+            q[i] = (reward_sums(i) + gamma * e) / updates(i)
         record.utilities = None
         record.summary = record.greedy_successors = None
         self._reachable.changed_states.add(state)
@@ -1033,6 +1045,14 @@ RESOLVE_SWEEPS = 500
 
 #: Pr_j(Z | s, a_j) of a state without a record: every successor is still new.
 _ALL_NEW = [1.0] * NUM_ACTIONS
+
+
+def _frequent_count(length: int, num_other_actions: int, threshold: float) -> int:
+    """Return ``OpponentHistory.frequent_count(threshold)`` of any window of ``length`` entries."""
+    history = OpponentHistory(max(1, length), num_other_actions)
+    for _ in range(length):
+        history.record(0)
+    return history.frequent_count(threshold)
 
 
 def compute_relaxation(game: GridGame, config: LearnerConfig) -> np.ndarray:

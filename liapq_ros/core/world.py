@@ -56,8 +56,10 @@ class WorldSimulation:
         self._zeros = (0.0,) * game.num_robots
         self._counts_collisions = game.collision_reward != game.step_reward
         # (state, joint action, each robot's success) -> (next state, rewards, a collision, team reward):
-        # the game's outcome, computed once (at most OUTCOME_MEMORY of them).
-        self._outcomes: dict[tuple, tuple[int, tuple[float, ...], bool, float]] = {}
+        # the game's outcome, computed once (at most OUTCOME_MEMORY of them), by one integer
+        # ((state * joint actions + joint action) * 2^n + the successes' bits, see advance).
+        self._outcomes: dict[int, tuple[int, tuple[float, ...], bool, float]] = {}
+        self._num_joint_actions = game.num_joint_actions
 
     def begin_deployment(self, seed: int) -> None:
         """Draw from the deployment stream ``[seed, 4]`` from now on (``core.deployment``)."""
@@ -85,22 +87,21 @@ class WorldSimulation:
         game = self.game
         kind = self.kind
         self.step += 1
-        if not kind:                                # TrialKind.LEARN
-            for reply in replies:
-                if not reply.in_solved_state:
-                    break
-            else:                                   # every robot stands in a state it has solved
-                self.trial_over = True
-                zeros = (0.0,) * game.num_robots
-                self._finish(terminal=False)
-                return StepObservation(self.trial, self.step, self.state, NO_ACTION, zeros, self.state,
-                                       False, True, kind)
-        actions = [reply.action for reply in replies]
-        state = self.state
-        joint_action, base = 0, 1                   # game.encode_action(actions), inlined
-        for a in actions:
-            joint_action += int(a) * base
+        # One pass over the replies: game.encode_action(actions), and whether every robot
+        # stands in a state it has solved.
+        joint_action, base, all_solved = 0, 1, True
+        for reply in replies:
+            joint_action += int(reply.action) * base
             base *= NUM_ACTIONS
+            if not reply.in_solved_state:
+                all_solved = False
+        if all_solved and not kind:                 # TrialKind.LEARN: the trial ends here
+            self.trial_over = True
+            zeros = (0.0,) * game.num_robots
+            self._finish(terminal=False)
+            return StepObservation(self.trial, self.step, self.state, NO_ACTION, zeros, self.state,
+                                   False, True, kind)
+        state = self.state
         if state == self._terminal:                 # game.sample_step(state, actions, self.rng), inlined
             next_state, rewards = state, (0.0,) * game.num_robots
             collided, team_reward = False, 0.0
@@ -109,12 +110,18 @@ class WorldSimulation:
             if draws.rng is not self.rng:
                 draws = self._draws = draws_for(self.rng)
             p = game.success_probability
-            # The same comparisons as ``rng.random(n) < p``, as Python bools.
-            successes = [d < p for d in draws.randoms(len(actions))]
-            key = (state, joint_action, *successes)
+            # The same comparisons as ``rng.random(n) < p``, as the bits of one integer:
+            # robot i succeeded when bit i of ``moved`` is set.
+            moved, bit = 0, 1
+            for d in draws.randoms(len(replies)):
+                if d < p:
+                    moved |= bit
+                bit <<= 1
+            key = (state * self._num_joint_actions + joint_action) * bit + moved
             known = self._outcomes.get(key)
             if known is None:
-                next_state, rewards = game.outcome(state, actions, successes)
+                actions = [reply.action for reply in replies]
+                next_state, rewards = game.outcome(state, actions, [bool(moved >> i & 1) for i in range(len(actions))])
                 known = (next_state, rewards, self._counts_collisions and game.collision_reward in rewards,
                          sum(rewards) / len(rewards))
                 if len(self._outcomes) < OUTCOME_MEMORY:
