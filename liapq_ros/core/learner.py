@@ -449,10 +449,8 @@ class AdaptivePlayQLearner:
         stats = self.stats
         stats.trials += 1
         proposal, updates = self.propose_start_state()
-        return TrialReport(trial=trial, robot=self.robot, steps=stats.trial_steps, iterations=stats.iterations,
-                           start_state_solved=self.start_state_solved, proposal=proposal,
-                           proposal_updates=updates, solved_states=self.num_solved,
-                           known_states=len(self.records))
+        return TrialReport(trial, self.robot, stats.trial_steps, stats.iterations, self.start_state_solved, proposal,
+                           updates, self.num_solved, len(self.records))
 
     # Unlabeled learners: no solved states, every trial from s0.
     def is_solved(self, state: int) -> bool:

@@ -46,7 +46,7 @@ class WorldSimulation:
         self.trial_over = True
         self.iterations = 0
         self.steps_played = 0
-        self.outcome: TrialOutcome | None = None     # of the last trial that ended
+        self._outcome: TrialOutcome | tuple | None = None     # of the last trial that ended (see outcome)
         self._visits: dict[int, int] = {}
         self._played = 0
         self._collisions = 0
@@ -60,6 +60,14 @@ class WorldSimulation:
         # ((state * joint actions + joint action) * 2^n + the successes' bits, see advance).
         self._outcomes: dict[int, tuple[int, tuple[float, ...], bool, float]] = {}
         self._num_joint_actions = game.num_joint_actions
+
+    @property
+    def outcome(self) -> TrialOutcome | None:
+        """How the last trial that ended went (None before the first), made when asked for."""
+        outcome = self._outcome
+        if type(outcome) is tuple:      # _finish keeps the fields: most trials' outcomes are never read
+            outcome = self._outcome = TrialOutcome(*outcome)
+        return outcome
 
     def begin_deployment(self, seed: int) -> None:
         """Draw from the deployment stream ``[seed, 4]`` from now on (``core.deployment``)."""
@@ -151,5 +159,4 @@ class WorldSimulation:
     def _finish(self, terminal: bool) -> None:
         if self.kind.verifies and not terminal:
             self.iterations += self._played     # a failed verification trial is learned from
-        self.outcome = TrialOutcome(self.trial, int(self.kind), self._played, terminal, self._collisions,
-                                    self._return)
+        self._outcome = (self.trial, int(self.kind), self._played, terminal, self._collisions, self._return)
