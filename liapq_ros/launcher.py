@@ -67,7 +67,9 @@ EXIT_SIGINT = 128 + signal.SIGINT
 EXIT_SIGTERM = 128 + signal.SIGTERM
 EXIT_START_FAILED = 127
 
-SETTLE_S = 5.0
+#: After the awaited node's exit, the others get this long to exit by themselves (then they are
+#: stopped); a node ending at the halt takes well under a second, a loaded machine several.
+SETTLE_S = 10.0
 SIGINT_GRACE_S = 2.0
 SIGTERM_GRACE_S = 1.5
 POLL_INTERVAL_S = 0.02
