@@ -5,16 +5,21 @@ Only common_interfaces types are used (an ament_python package cannot generate m
 Array layouts are fixed and documented in docs/topics.md; the one ``layout.dim`` label of each
 array names its fields so that ``ros2 topic echo`` shows what they are. Decoding checks
 every field and raises :class:`MalformedMessage`, so nodes can drop and count bad input.
+
+The lock-step topics (observations, actions, reports) also travel as their serialized
+bytes (:class:`RawArray`): the same std_msgs message on the wire, written and read with
+``struct`` instead of building Python message objects, which cost more than learning a step.
 """
 
 from __future__ import annotations
 
 import math
 import secrets
+import struct
 from dataclasses import dataclass
 from typing import Sequence
 
-from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension, MultiArrayLayout
 
 from .core.game import NUM_ACTIONS, GridGame
 from .core.protocol import NO_ACTION, NO_STATE, ActionReply, StepObservation, TrialKind, TrialOutcome, TrialReport
@@ -23,9 +28,68 @@ from .lockstep.checks import (HALT_REASONS, MalformedMessage, is_possible_outcom
 from .lockstep.membership import TrialCommand, halt_text, parse_halt  # noqa: F401 - re-exported
 
 
+def _layout(label: str, size: int) -> MultiArrayLayout:
+    return MultiArrayLayout(dim=[MultiArrayDimension(label=label, size=size, stride=size)])
+
+
 def _labelled(msg, label: str, size: int):
-    msg.layout.dim = [MultiArrayDimension(label=label, size=size, stride=size)]
+    msg.layout = _layout(label, size)
     return msg
+
+
+class RawArray:
+    """
+    A ``Float64MultiArray`` or ``Int64MultiArray`` of ``size`` values labelled ``label``, as serialized bytes.
+
+    What DDS carries is the message's CDR serialization: a fixed prefix (the encapsulation,
+    the layout with its label, the array's length) and the values. The prefix is taken
+    from rclpy's own serialization of a message of that layout, so the bytes are exactly
+    what publishing the message object would send (``ros2 topic echo`` shows the same).
+    :meth:`encode` packs values after the prefix; :meth:`values` unpacks bytes with that
+    prefix and reads anything else (another layout, another byte order) as a message.
+    """
+
+    def __init__(self, msg_type, label: str, size: int):
+        from rclpy.serialization import serialize_message
+
+        self.msg_type = msg_type
+        code = "d" if msg_type is Float64MultiArray else "q"
+        kind = float if code == "d" else int
+        template = [kind(i + 1) for i in range(size)]
+        wire = serialize_message(msg_type(layout=_layout(label, size), data=template))
+        order = "<" if wire[1] == 1 else ">"          # the encapsulation: CDR little or big endian
+        self.struct = struct.Struct(f"{order}{size}{code}")
+        self.prefix = wire[:len(wire) - self.struct.size]
+        self.length = len(wire)
+        if self.prefix + self.struct.pack(*template) != wire:
+            raise RuntimeError(f"cannot write {msg_type.__name__} bytes of layout {label!r}")
+
+    def encode(self, values: Sequence) -> bytes:
+        """Return the serialized message of ``values`` (exactly ``size`` of them)."""
+        return self.prefix + self.struct.pack(*values)
+
+    def values(self, raw: bytes) -> tuple:
+        """Return the values of a serialized message (:class:`MalformedMessage` if it is not one)."""
+        if len(raw) == self.length and raw.startswith(self.prefix):
+            return self.struct.unpack_from(raw, len(self.prefix))
+        from rclpy.serialization import deserialize_message
+
+        try:
+            return tuple(deserialize_message(raw, self.msg_type).data)
+        except Exception as exc:  # noqa: BLE001 - whatever the type support says of bad bytes
+            raise MalformedMessage(f"not a {self.msg_type.__name__}: {exc}") from None
+
+
+_RAW_ARRAYS: dict[tuple, RawArray] = {}
+
+
+def raw_array(msg_type, label: str, size: int) -> RawArray:
+    """Return the (shared) :class:`RawArray` of that message type, label and size."""
+    key = (msg_type, label, size)
+    codec = _RAW_ARRAYS.get(key)
+    if codec is None:
+        codec = _RAW_ARRAYS[key] = RawArray(msg_type, label, size)
+    return codec
 
 
 def step_label(num_robots: int) -> str:
@@ -48,16 +112,126 @@ def _kind(value, name: str = "kind") -> TrialKind:
     return TrialKind(int(value))
 
 
+class StepCodec:
+    """
+    ``/world/step`` of one game: an observation to its values and back, with every field checked.
+
+    The cells of a joint state and the actions of a joint action are remembered once
+    computed (at most :data:`CODEC_MEMORY` states), so a step is encoded and checked
+    without a loop per robot; what is not remembered is checked field by field.
+    """
+
+    def __init__(self, game: GridGame):
+        self.game = game
+        n = self.num_robots = game.num_robots
+        self.size = step_size(n)
+        self.label = step_label(n)
+        self._xy: dict[int, tuple[float, ...]] = {}         # joint state -> its cells, as floats
+        self._state_of: dict[tuple, int] = {}               # cells (floats) -> joint state, checked
+        actions = {NO_ACTION: (float(NO_ACTION),) * n}
+        for joint in range(game.num_joint_actions):
+            actions[joint] = tuple(float(a) for a in game.decode_action(joint))
+        self._actions = actions                             # joint action -> every robot's action
+        self._joint_of = {v: k for k, v in actions.items()}  # and back (only these are well formed)
+        self._raw: RawArray | None = None
+
+    @property
+    def raw(self) -> RawArray:
+        """Return the serialized form of this game's steps (made on first use: it needs the type support)."""
+        if self._raw is None:
+            self._raw = RawArray(Float64MultiArray, self.label, self.size)
+        return self._raw
+
+    def cells(self, state: int) -> tuple[float, ...]:
+        """Return ``x0, y0, x1, y1, ...`` of a joint state."""
+        xy = self._xy.get(state)
+        if xy is None:
+            xy = tuple(float(v) for cell in self.game.decode_state(state) for v in cell)
+            if len(self._xy) < CODEC_MEMORY:
+                self._xy[state] = xy
+        return xy
+
+    def values(self, obs: StepObservation, world: int = 0) -> tuple[float, ...]:
+        """Return the values of ``/world/step`` for ``obs`` of world process ``world``."""
+        return (float(obs.trial), float(obs.step), *self.cells(obs.state), *self._actions[obs.joint_action],
+                *obs.rewards, *self.cells(obs.next_state), float(obs.terminal), float(obs.trial_end),
+                float(obs.kind), float(world))
+
+    def encode(self, obs: StepObservation, world: int = 0) -> Float64MultiArray:
+        """Return the ``/world/step`` message of ``obs``."""
+        return _labelled(Float64MultiArray(data=self.values(obs, world)), self.label, self.size)
+
+    def encode_raw(self, obs: StepObservation, world: int = 0) -> bytes:
+        """Return the serialized ``/world/step`` message of ``obs`` (what the world publishes)."""
+        return self.raw.encode(self.values(obs, world))
+
+    def decode_raw(self, raw: bytes) -> tuple[StepObservation, int]:
+        """Return the observation of serialized ``/world/step`` bytes and the sending world's instance."""
+        return self.decode(self.raw.values(raw))
+
+    def _state(self, values: tuple, name: str) -> int:
+        state = self._state_of.get(values)
+        if state is None:
+            state = _cells(self.game, values, name)         # MalformedMessage if it is not a joint state
+            if len(self._state_of) < CODEC_MEMORY:
+                self._state_of[values] = state
+        return state
+
+    def decode(self, data: Sequence[float]) -> tuple[StepObservation, int]:
+        """Return the observation of ``/world/step`` values and the sending world's instance."""
+        n = self.num_robots
+        if len(data) != self.size:
+            raise MalformedMessage(f"step has {len(data)} values, expected {self.size}")
+        data = tuple(data)
+        trial = _as_int(data[0], "trial", 0, 2**53)
+        step = _as_int(data[1], "step", 0, 2**53)
+        k = 2 + 2 * n
+        state = self._state(data[2:k], "state")
+        joint_action = self._joint_of.get(data[k:k + n])
+        if joint_action is None:
+            actions = [_as_int(v, f"action{j}", NO_ACTION, NUM_ACTIONS - 1) for j, v in enumerate(data[k:k + n])]
+            raise MalformedMessage(f"actions {actions} mix played and missing actions")
+        k += n
+        rewards = data[k:k + n]
+        if not all(map(math.isfinite, rewards)):
+            raise MalformedMessage(f"rewards {rewards} are not finite")
+        k += n
+        next_state = self._state(data[k:k + 2 * n], "next_state")
+        k += 2 * n
+        terminal = _FLAGS.get(data[k])
+        if terminal is None:
+            terminal = _as_int(data[k], "terminal", 0, 1) == 1
+        trial_end = _FLAGS.get(data[k + 1])
+        if trial_end is None:
+            trial_end = _as_int(data[k + 1], "trial_end", 0, 1) == 1
+        kind = _KIND_OF.get(data[k + 2])
+        if kind is None:
+            kind = _kind(data[k + 2])
+        world = _as_int(data[k + 3], "world", 0, 2**53)
+        if terminal != (next_state == self.game.terminal_state):
+            raise MalformedMessage("terminal flag does not match next_state")
+        return StepObservation(trial, step, state, joint_action, rewards, next_state, terminal, trial_end,
+                               kind), world
+
+
+#: A step codec remembers the cells of at most this many joint states (both ways).
+CODEC_MEMORY = 1 << 17
+_FLAGS = {0.0: False, 1.0: True}
+_KIND_OF = {float(k): TrialKind(k) for k in KINDS}
+_CODECS: dict[int, tuple[GridGame, StepCodec]] = {}
+
+
+def step_codec(game: GridGame) -> StepCodec:
+    """Return the (shared) :class:`StepCodec` of ``game``."""
+    entry = _CODECS.get(id(game))
+    if entry is None or entry[0] is not game:
+        entry = _CODECS[id(game)] = (game, StepCodec(game))
+    return entry[1]
+
+
 def encode_step(game: GridGame, obs: StepObservation, world: int = 0) -> Float64MultiArray:
     """``/world/step``: one observation of world process ``world``, all fields in one array (atomic)."""
-    n = game.num_robots
-    state_xy = [v for cell in game.decode_state(obs.state) for v in cell]
-    next_xy = [v for cell in game.decode_state(obs.next_state) for v in cell]
-    actions = game.decode_action(obs.joint_action) if obs.has_transition else (NO_ACTION,) * n
-    data = [float(obs.trial), float(obs.step), *map(float, state_xy), *map(float, actions),
-            *map(float, obs.rewards), *map(float, next_xy), float(obs.terminal), float(obs.trial_end),
-            float(obs.kind), float(world)]
-    return _labelled(Float64MultiArray(data=data), step_label(n), len(data))
+    return step_codec(game).encode(obs, world)
 
 
 def _as_int(value: float, name: str, lo: int, hi: int) -> int:
@@ -77,50 +251,39 @@ def _cells(game: GridGame, values: Sequence[float], name: str) -> int:
 
 def decode_step(game: GridGame, msg: Float64MultiArray) -> tuple[StepObservation, int]:
     """Return the observation and the sending world's instance."""
-    n = game.num_robots
-    data = list(msg.data)
-    if len(data) != step_size(n):
-        raise MalformedMessage(f"step has {len(data)} values, expected {step_size(n)}")
-    trial = _as_int(data[0], "trial", 0, 2**53)
-    step = _as_int(data[1], "step", 0, 2**53)
-    k = 2
-    state = _cells(game, data[k:k + 2 * n], "state")
-    k += 2 * n
-    actions = [_as_int(v, f"action{j}", NO_ACTION, NUM_ACTIONS - 1) for j, v in enumerate(data[k:k + n])]
-    k += n
-    rewards = tuple(data[k:k + n])
-    if not all(math.isfinite(r) for r in rewards):
-        raise MalformedMessage(f"rewards {rewards} are not finite")
-    k += n
-    next_state = _cells(game, data[k:k + 2 * n], "next_state")
-    k += 2 * n
-    terminal = _as_int(data[k], "terminal", 0, 1) == 1
-    trial_end = _as_int(data[k + 1], "trial_end", 0, 1) == 1
-    kind = _kind(data[k + 2])
-    world = _as_int(data[k + 3], "world", 0, 2**53)
-    if all(a == NO_ACTION for a in actions):
-        joint_action = NO_ACTION
-    elif any(a == NO_ACTION for a in actions):
-        raise MalformedMessage(f"actions {actions} mix played and missing actions")
-    else:
-        joint_action = game.encode_action(actions)
-    if terminal != game.is_terminal(next_state):
-        raise MalformedMessage("terminal flag does not match next_state")
-    return StepObservation(trial, step, state, joint_action, rewards, next_state, terminal, trial_end, kind), world
+    return step_codec(game).decode(msg.data)
 
 
 ACTION_LABEL = "trial,step,robot,action,in_solved_state,instance"
 
 
+def action_values(reply: ActionReply, instance: int = 0) -> tuple[int, ...]:
+    """Return the values of ``/robot_<j>/action`` for ``reply`` of learner process ``instance``."""
+    return (reply.trial, reply.step, reply.robot, reply.action, int(reply.in_solved_state), instance)
+
+
 def encode_action(reply: ActionReply, instance: int = 0) -> Int64MultiArray:
     """``/robot_<j>/action``: learner process ``instance``'s action for the observed step."""
-    data = [reply.trial, reply.step, reply.robot, reply.action, int(reply.in_solved_state), instance]
-    return _labelled(Int64MultiArray(data=data), ACTION_LABEL, len(data))
+    return _labelled(Int64MultiArray(data=action_values(reply, instance)), ACTION_LABEL, 6)
+
+
+def encode_action_raw(reply: ActionReply, instance: int = 0) -> bytes:
+    """Return the serialized ``/robot_<j>/action`` message (what a learner publishes)."""
+    return raw_array(Int64MultiArray, ACTION_LABEL, 6).encode(action_values(reply, instance))
+
+
+def decode_action_raw(game: GridGame, raw: bytes) -> tuple[ActionReply, int]:
+    """Return the action of serialized ``/robot_<j>/action`` bytes and the sending learner's instance."""
+    return decode_action_values(game, raw_array(Int64MultiArray, ACTION_LABEL, 6).values(raw))
 
 
 def decode_action(game: GridGame, msg: Int64MultiArray) -> tuple[ActionReply, int]:
     """Return the action and the sending learner's instance."""
-    data = list(msg.data)
+    return decode_action_values(game, msg.data)
+
+
+def decode_action_values(game: GridGame, data: Sequence[int]) -> tuple[ActionReply, int]:
+    """Return the action of ``/robot_<j>/action`` values and the sending learner's instance."""
     if len(data) != 6:
         raise MalformedMessage(f"action has {len(data)} values, expected 6")
     trial, step, robot, action, solved, instance = data
@@ -129,7 +292,7 @@ def decode_action(game: GridGame, msg: Int64MultiArray) -> tuple[ActionReply, in
     if not (0 <= action < NUM_ACTIONS):
         raise MalformedMessage(f"action {action} is not in [0, {NUM_ACTIONS - 1}]")
     if solved not in (0, 1) or trial < 0 or step < 0 or instance < 0:
-        raise MalformedMessage(f"action message {data} has an out-of-range field")
+        raise MalformedMessage(f"action message {list(data)} has an out-of-range field")
     return ActionReply(trial, step, robot, action, bool(solved)), instance
 
 
@@ -144,21 +307,39 @@ def encode_report(report: TrialReport, instance: int) -> Int64MultiArray:
     ``instance`` identifies the learner process (see :func:`new_instance_id`), so the
     coordinator can tell a restarted learner, or a second one for the same robot.
     """
-    data = [report.trial, report.robot, report.steps, report.iterations, int(report.start_state_solved),
-            report.proposal, report.proposal_updates, report.solved_states, report.known_states, instance]
-    return _labelled(Int64MultiArray(data=data), REPORT_LABEL, len(data))
+    return _labelled(Int64MultiArray(data=report_values(report, instance)), REPORT_LABEL, 10)
+
+
+def report_values(report: TrialReport, instance: int) -> tuple[int, ...]:
+    """Return the values of ``/robot_<j>/trial_report`` for ``report`` of learner process ``instance``."""
+    return (report.trial, report.robot, report.steps, report.iterations, int(report.start_state_solved),
+            report.proposal, report.proposal_updates, report.solved_states, report.known_states, instance)
+
+
+def encode_report_raw(report: TrialReport, instance: int) -> bytes:
+    """Return the serialized ``/robot_<j>/trial_report`` message (what a learner publishes)."""
+    return raw_array(Int64MultiArray, REPORT_LABEL, 10).encode(report_values(report, instance))
+
+
+def decode_report_raw(game: GridGame, raw: bytes) -> tuple[TrialReport, int]:
+    """Return the report of serialized ``/robot_<j>/trial_report`` bytes and the sending learner's instance."""
+    return decode_report_values(game, raw_array(Int64MultiArray, REPORT_LABEL, 10).values(raw))
 
 
 def decode_report(game: GridGame, msg: Int64MultiArray) -> tuple[TrialReport, int]:
     """Return the report and the sending learner's instance id."""
-    data = list(msg.data)
+    return decode_report_values(game, msg.data)
+
+
+def decode_report_values(game: GridGame, data: Sequence[int]) -> tuple[TrialReport, int]:
+    """Return the report of ``/robot_<j>/trial_report`` values and the sending learner's instance id."""
     if len(data) != 10:
         raise MalformedMessage(f"trial report has {len(data)} values, expected 10")
     trial, robot, steps, iterations, solved, proposal, updates, n_solved, known, instance = data
     if not (0 <= robot < game.num_robots):
         raise MalformedMessage(f"robot {robot} is not in [0, {game.num_robots - 1}]")
     if solved not in (0, 1) or min(trial, steps, iterations, updates, n_solved, known) < 0 or instance <= 0:
-        raise MalformedMessage(f"trial report {data} has an out-of-range field")
+        raise MalformedMessage(f"trial report {list(data)} has an out-of-range field")
     if proposal != NO_STATE and not (0 <= proposal < game.num_joint_states):
         raise MalformedMessage(f"proposal {proposal} is not a joint state")
     return TrialReport(trial, robot, steps, iterations, bool(solved), proposal, updates, n_solved, known), instance

@@ -19,12 +19,12 @@ from liapq_ros.core.parameters import (COORDINATOR, LEARNER, WORLD, budget_from_
                                        learner_config_from_parameters, resolve_node_parameters)
 from liapq_ros.core.protocol import ActionReply, TrialReport
 from liapq_ros.core.referee import TrialReferee
-from liapq_ros.lockstep.checks import protocol_parameters_json
+from liapq_ros.lockstep.checks import protocol_parameters_json, start_observation
 from liapq_ros.lockstep.coordinator import (FINAL_POLICY_TIMEOUT_S, CoordinatorPhase, CoordinatorProtocol, Finish,
                                             Halt, StartTrial)
 from liapq_ros.lockstep.learner import CLAIM_PERIOD_S, LearnerPhase, LearnerProtocol
 from liapq_ros.lockstep.membership import NOT_TAKEN_AFTER_S, REPLACE_SILENT_AFTER_S, TrialCommand
-from liapq_ros.lockstep.world import RESEND_AFTER_S, WorldPhase, WorldProtocol
+from liapq_ros.lockstep.world import MAX_EARLY_ACTIONS, RESEND_AFTER_S, WorldPhase, WorldProtocol
 
 TINY = {"width": 3, "height": 3, "starts": [0, 0, 2, 0], "goals": [2, 2, 0, 2], "seed": 1}
 #: The identities of the machines below: the coordinator's run, the world's and the learners' processes.
@@ -36,16 +36,22 @@ def values_of(role: str, **extra) -> dict:
 
 
 class Graph:
-    """The three machines wired by a FIFO of messages, as the topics would carry them."""
+    """
+    The three machines wired by a FIFO of messages, as the topics would carry them.
 
-    def __init__(self, **extra):
+    A trial command reaches the learners before the world (their first actions then come
+    before the world has the command), or the world first (``world_first``).
+    """
+
+    def __init__(self, world_first: bool = False, **extra):
+        self.world_first = world_first
         self.world_values = values_of(WORLD, **extra)
         coordinator_only = ("max_trials", "evaluation_interval", "verification_trials", "deployment_episodes")
         learner_extra = {k: v for k, v in extra.items() if k not in coordinator_only}
         self.learner_values = values_of(LEARNER, **learner_extra)
         self.coordinator_values = values_of(COORDINATOR, **extra)
         self.game = game = game_from_parameters(self.world_values)
-        self.world = WorldProtocol(game, self.world_values, instance=WORLD_ID)
+        self.world = WorldProtocol(game, self.world_values, instance=WORLD_ID, on_started=self.started)
         self.learners = [
             LearnerProtocol(game, make_learner(game, learner_config_from_parameters(self.learner_values, j)),
                             self.learner_values, instance=100 + j, started_ns=j, started_at=0.0,
@@ -56,6 +62,8 @@ class Graph:
                                verification_trials=self.coordinator_values["verification_trials"])
         self.coordinator = CoordinatorProtocol(game, referee, self.coordinator_values, run=RUN)
         self.queue: deque = deque()
+        self.observations = 0
+        self.step_0s = 0
         self.summary = None
         self.now = 0.0
 
@@ -103,9 +111,12 @@ class Graph:
             kind, *body = self.queue.popleft()
             if kind == "trial_start":
                 command = body[0]
+                if self.world_first:
+                    self.observation(self.world.on_trial_start(command, True, self.now))
                 for j, learner in enumerate(self.learners):
                     self.learner_answer(j, learner.on_trial_start(command))
-                self.observation(self.world.on_trial_start(command, True, self.now))
+                if not self.world_first:
+                    self.observation(self.world.on_trial_start(command, True, self.now))
             elif kind == "step":
                 for j, learner in enumerate(self.learners):
                     self.learner_answer(j, learner.on_step(body[0], WORLD_ID))
@@ -125,8 +136,16 @@ class Graph:
                         self.final_policy(j, learner.last_reported_trial)
         raise AssertionError("the run did not end")
 
+    def started(self, start) -> None:
+        """Take the start of a trial, whose step 0 the world does not send (the world node's hook)."""
+        assert start.step == 0
+        if start.trial_end:
+            self.queue.append(("outcome", self.world.simulation.outcome))
+
     def observation(self, obs) -> None:
         if obs is not None:
+            self.observations += 1
+            self.step_0s += obs.step == 0
             self.queue.append(("step", obs))
             if obs.trial_end:       # the world node publishes the trial's outcome with it
                 self.queue.append(("outcome", self.world.simulation.outcome))
@@ -138,11 +157,15 @@ PAPER_RULE = {"labeling": "paper", "verification_trials": 0, "deployment_episode
 @pytest.mark.parametrize("extra", [{"algorithm": "liapq"}, {"algorithm": "liapq", "evaluation_interval": 50},
                                    {"algorithm": "iapq", "max_trials": 120},
                                    {"algorithm": "liapq", **PAPER_RULE},
-                                   {"algorithm": "liapq", "evaluation_interval": 50, **PAPER_RULE}])
+                                   {"algorithm": "liapq", "evaluation_interval": 50, **PAPER_RULE},
+                                   {"algorithm": "liapq", "world_first": True}])
 def test_the_machines_driven_together_give_the_engines_run(extra):
     graph = Graph(**extra)
     graph.start()
     graph.run()
+    # Every observation sent is a step of the game (or a solved stop): no step 0, no repeat.
+    assert graph.world.resent == 0 and graph.world.steps_published == graph.observations > 0
+    assert graph.step_0s == 0
     assert graph.coordinator.phase is CoordinatorPhase.DONE and graph.world.phase is WorldPhase.HALTED
     assert all(learner.phase is LearnerPhase.HALTED for learner in graph.learners)
     configs = tuple(learner_config_from_parameters(graph.learner_values, j) for j in range(graph.game.num_robots))
@@ -194,19 +217,24 @@ def world_with_game():
     return world
 
 
-def test_the_world_starts_a_commanded_trial_once_every_learner_is_ready():
+def test_the_world_starts_a_commanded_trial_once_every_learner_is_ready_and_does_not_send_its_step_0():
+    started = []
     world = world_with_game()
+    world.on_started = started.append
     assert world.on_trial_start(command(1, world.game.start_state), ready=False, now=0.0) is None
     assert world.phase is WorldPhase.STARTING
     assert world.on_timer(ready=False, all_present=True, now=0.1) is None
-    obs = world.on_timer(ready=True, all_present=True, now=0.2)
-    assert (obs.trial, obs.step, obs.state) == (1, 0, world.game.start_state) and not obs.has_transition
-    assert world.phase is WorldPhase.STEPPING
+    assert world.on_timer(ready=True, all_present=True, now=0.2) is None          # started: step 0 is not sent
+    assert world.phase is WorldPhase.STEPPING and world.steps_published == 0
+    (obs,) = started
+    assert obs == start_observation(world.game, 1, world.game.start_state)      # what the learners build
+    assert world.observation == obs
 
 
 def test_the_world_takes_one_action_per_robot_for_the_current_step_and_then_steps():
     world = world_with_game()
-    obs = world.on_trial_start(command(1, world.game.start_state), ready=True, now=0.0)
+    assert world.on_trial_start(command(1, world.game.start_state), ready=True, now=0.0) is None
+    obs = world.observation
     first = LEARNER_IDS[0]
     assert world.on_action(0, ActionReply(1, 0, 1, 0, False), now=0.0, instance=first) is None  # robot 1 on 0's topic
     assert world.on_action(0, ActionReply(1, 5, 0, 0, False), now=0.0, instance=first) is None  # another step
@@ -215,16 +243,40 @@ def test_the_world_takes_one_action_per_robot_for_the_current_step_and_then_step
     assert world.drops.out_of_protocol == 3
     nxt = world.on_action(1, ActionReply(1, 0, 1, 1, False), now=0.0, instance=LEARNER_IDS[1])
     assert (nxt.trial, nxt.step, nxt.state) == (1, 1, obs.next_state) and nxt.has_transition
-    assert world.steps_published == 2
+    assert world.steps_published == 1
+
+
+def test_the_world_keeps_first_actions_that_come_before_its_command_and_takes_the_commanded_learners_only():
+    world = world_with_game()
+    s0 = world.game.start_state
+    assert world.on_action(0, ActionReply(1, 0, 0, 2, False), now=0.0, instance=LEARNER_IDS[0]) is None
+    assert world.on_action(0, ActionReply(1, 0, 0, 2, False), now=0.0, instance=LEARNER_IDS[0]) is None  # again
+    assert world.on_action(1, ActionReply(1, 0, 1, 3, False), now=0.0, instance=99) is None      # not the named one
+    assert world.drops.out_of_protocol == 1
+    assert world.on_trial_start(command(1, s0), ready=True, now=0.0) is None      # robot 1's action is missing
+    assert world.drops.foreign == 1 and world.replies[0] == ActionReply(1, 0, 0, 2, False)
+    nxt = world.on_action(1, ActionReply(1, 0, 1, 3, False), now=0.0, instance=LEARNER_IDS[1])
+    assert (nxt.trial, nxt.step) == (1, 1) and world.simulation.game.decode_action(nxt.joint_action) == (2, 3)
+    # Both first actions before the command: the command starts the trial and steps at once.
+    world.on_trial_start(command(2, s0), ready=True, now=0.0)                    # aborts trial 1
+    for robot in (0, 1):
+        assert world.on_action(robot, ActionReply(3, 0, robot, 1, False), now=0.0,
+                               instance=LEARNER_IDS[robot]) is None
+    assert world.on_trial_start(command(3, s0), ready=True, now=0.0).step == 1
+    # At most MAX_EARLY_ACTIONS per robot: the lowest trials stay.
+    for trial in range(10, 10 + MAX_EARLY_ACTIONS + 2):
+        world.on_action(0, ActionReply(trial, 0, 0, 0, False), now=0.0, instance=LEARNER_IDS[0])
+    assert sorted(k[1] for k in world.early) == list(range(10, 10 + MAX_EARLY_ACTIONS))
 
 
 def test_the_world_says_an_overdue_observation_again_but_not_while_a_learner_is_missing():
     world = world_with_game()
-    obs = world.on_trial_start(command(1, world.game.start_state), ready=True, now=10.0)
+    assert world.on_trial_start(command(1, world.game.start_state), ready=True, now=10.0) is None
+    obs = world.observation                                                    # step 0, not sent yet
     assert world.on_timer(ready=True, all_present=True, now=10.0 + RESEND_AFTER_S / 2) is None
     assert world.on_timer(ready=False, all_present=False, now=10.0 + 2 * RESEND_AFTER_S) is None
-    assert world.on_timer(ready=True, all_present=True, now=10.0 + 2 * RESEND_AFTER_S) == obs
-    assert world.resent == 1 and world.steps_published == 1
+    assert world.on_timer(ready=True, all_present=True, now=10.0 + 2 * RESEND_AFTER_S) == obs   # overdue: sent
+    assert world.resent == 1 and world.steps_published == 0
     world.on_presence([0], all_present=False, ready=False, now=20.0)
     assert world.paused
     assert world.on_presence([], all_present=True, ready=True, now=20.5) is None and not world.paused
@@ -235,9 +287,9 @@ def test_the_world_takes_only_the_next_trial_and_a_new_command_aborts_the_trial_
     world = world_with_game()
     world.on_trial_start(command(1, world.game.start_state), ready=True, now=0.0)
     assert world.on_trial_start(command(3, world.game.start_state), ready=True, now=0.0) is None
-    assert world.drops.out_of_protocol == 1
-    obs = world.on_trial_start(command(2, world.game.start_state), ready=True, now=0.0)
-    assert obs.trial == 2 and world.aborted_trials == 1
+    assert world.drops.out_of_protocol == 1 and world.observation.trial == 1
+    world.on_trial_start(command(2, world.game.start_state), ready=True, now=0.0)
+    assert world.observation.trial == 2 and world.aborted_trials == 1
 
 
 def test_the_world_halts_on_a_known_reason_only():
@@ -279,13 +331,14 @@ def test_the_world_takes_only_its_runs_commands_for_itself_and_actions_of_the_le
     s0 = world.game.start_state
     assert world.on_trial_start(command(1, s0), ready=True, now=0.0) is None     # before the game: kept
     assert world.on_halt("max_trials", RUN + 1) is False                         # likewise
-    obs = world.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR), RUN), ready=True, now=0.0)
-    assert obs is not None and obs.trial == 1 and not world.halted               # played back: the halt is foreign
+    assert world.on_game_parameters(protocol_parameters_json(values_of(COORDINATOR), RUN), ready=True, now=0.0) \
+        is None
+    assert world.observation.trial == 1 and not world.halted                     # played back: the halt is foreign
     assert world.drops.foreign == 1
     other_world = TrialCommand(2, s0, run=RUN, world=WORLD_ID + 1, learners=LEARNER_IDS)
     assert world.on_trial_start(other_world, ready=True, now=0.0) is None        # the coordinator took another world
     assert world.phase is WorldPhase.IDLE                                        # this one stops its trial
-    obs = world.on_trial_start(command(3, s0), ready=True, now=0.0)
+    world.on_trial_start(command(3, s0), ready=True, now=0.0)
     assert world.on_action(0, ActionReply(3, 0, 0, 0, False), now=0.0, instance=99) is None     # not robot 0's
     assert world.drops.foreign == 2 and world.replies == [None, None]
     world.on_action(0, ActionReply(3, 0, 0, 0, False), now=0.0, instance=LEARNER_IDS[0])
@@ -311,24 +364,28 @@ def ready_learner(robot: int = 0) -> LearnerProtocol:
     return learner
 
 
-def test_a_learner_takes_step_0_only_as_commanded_and_keeps_an_early_one():
+def test_a_learner_answers_a_command_with_its_first_action_and_takes_no_step_0_from_the_world():
     learner = ready_learner()
     world = world_with_game()
-    step0 = world.on_trial_start(command(1, world.game.start_state), ready=True, now=0.0)
-    assert learner.on_step(step0, WORLD_ID) is None                   # before its command: kept
+    world.on_trial_start(command(1, world.game.start_state), ready=True, now=0.0)
+    step0 = world.observation
+    assert learner.on_step(step0, WORLD_ID) is None                   # before its command: not a trial's start
+    assert learner.drops.out_of_protocol == 0 and learner.drops.foreign == 1     # no trial's world yet
     answer = learner.on_trial_start(command(1, world.game.start_state))
-    assert isinstance(answer.reply, ActionReply) and answer.reply.trial == 1
-    assert learner.phase is LearnerPhase.IN_TRIAL
+    assert isinstance(answer.reply, ActionReply) and (answer.reply.trial, answer.reply.step) == (1, 0)
+    assert learner.phase is LearnerPhase.IN_TRIAL and learner.last_obs == step0
     assert learner.on_trial_start(command(1, world.game.start_state)) is None      # not the next command
     assert learner.drops.out_of_protocol == 1
+    future = type(step0)(**{**step0.__dict__, "trial": 5})
+    assert learner.on_step(future, WORLD_ID) is None and learner.drops.out_of_protocol == 2   # not commanded
 
 
 def test_a_learner_answers_a_repeat_with_its_cached_reply_and_drops_what_does_not_continue():
     learner = ready_learner()
     world = world_with_game()
-    learner.on_trial_start(command(1, world.game.start_state))
-    step0 = world.on_trial_start(command(1, world.game.start_state), ready=True, now=0.0)
-    first = learner.on_step(step0, WORLD_ID)
+    first = learner.on_trial_start(command(1, world.game.start_state))
+    world.on_trial_start(command(1, world.game.start_state), ready=True, now=0.0)
+    step0 = world.on_timer(ready=True, all_present=True, now=2 * RESEND_AFTER_S)     # overdue: the world sends it
     again = learner.on_step(step0, WORLD_ID)
     assert again.repeated and again.reply == first.reply and learner.resent == 1
     other_action = ActionReply(1, 0, 1, (first.reply.action + 1) % 4, False)
@@ -365,15 +422,15 @@ def test_a_learner_drops_what_another_run_or_another_world_sends():
     s0 = world.game.start_state
     assert learner.on_trial_start(TrialCommand(1, s0, run=RUN + 1, world=WORLD_ID, learners=LEARNER_IDS)) is None
     assert learner.drops.foreign == 1 and learner.last_command is None
-    learner.on_trial_start(command(1, s0))
-    step0 = world.on_trial_start(command(1, s0), ready=True, now=0.0)
-    assert learner.on_step(step0, WORLD_ID + 1) is None                 # step 0 of another world: kept, not taken
-    answer = learner.on_step(step0, WORLD_ID)
+    answer = learner.on_trial_start(command(1, s0))
+    world.on_trial_start(command(1, s0), ready=True, now=0.0)
+    assert learner.on_step(world.observation, WORLD_ID + 1) is None     # step 0 of another world
+    assert learner.on_step(world.observation, WORLD_ID).repeated       # the commanded world's: a repeat
     nxt = world.on_action(0, answer.reply, now=0.0, instance=LEARNER_IDS[0])
     nxt = world.on_action(1, ActionReply(1, 0, 1, 0, False), now=0.0, instance=LEARNER_IDS[1])
     iterations = learner.learner.stats.iterations
     assert learner.on_step(nxt, WORLD_ID + 1) is None and learner.learner.stats.iterations == iterations
-    assert learner.drops.foreign == 2
+    assert learner.drops.foreign == 3
     assert learner.on_step(nxt, WORLD_ID) is not None
 
 
@@ -617,11 +674,14 @@ def test_a_learner_takes_a_trial_only_of_the_commanded_kind():
 
     learner = ready_learner()
     game = learner.game
-    start = world_with_game().on_trial_start(command(1, game.start_state), ready=True, now=0.0)
-    learner.on_trial_start(command(1, game.start_state, TrialKind.VERIFY))
+    world = world_with_game()
+    world.on_trial_start(command(1, game.start_state), ready=True, now=0.0)
+    start = world.observation
+    answer = learner.on_trial_start(command(1, game.start_state, TrialKind.VERIFY))
+    assert answer.reply.action == learner.learner.greedy_action(game.start_state)
+    assert learner.last_obs == replace(start, kind=TrialKind.VERIFY)
     assert learner.on_step(start, WORLD_ID) is None                    # a learning step 0: not what was commanded
-    answer = learner.on_step(replace(start, kind=TrialKind.VERIFY), WORLD_ID)
-    assert answer is not None and answer.reply.action == learner.learner.greedy_action(game.start_state)
+    assert learner.on_step(replace(start, kind=TrialKind.VERIFY), WORLD_ID).repeated
 
 
 def test_the_first_deployment_episode_ends_learning_once():
@@ -633,8 +693,9 @@ def test_the_first_deployment_episode_ends_learning_once():
     game = learner.game
     world = world_with_game()
     for trial in (1, 2):
-        learner.on_trial_start(command(trial, game.start_state, TrialKind.PLAY))
-        start = world.on_trial_start(command(trial, game.start_state, TrialKind.PLAY), ready=True, now=0.0)
-        assert start.kind == TrialKind.PLAY and learner.on_step(start, WORLD_ID) is not None
+        answer = learner.on_trial_start(command(trial, game.start_state, TrialKind.PLAY))
+        assert answer is not None and learner.last_obs.kind == TrialKind.PLAY
+        world.on_trial_start(command(trial, game.start_state, TrialKind.PLAY), ready=True, now=0.0)
+        assert world.observation.kind == TrialKind.PLAY
     assert calls == [0] and learner.deploying
     assert world.deploying      # the world switched to its deployment stream at the first episode

@@ -15,7 +15,9 @@ from liapq_ros.core.game import GridGame
 from liapq_ros.core.parameters import parse_set_option
 from liapq_ros.core.protocol import NO_ACTION, ActionReply, StepObservation
 from liapq_ros.core.world import WorldSimulation
-from liapq_ros.lockstep.checks import is_possible_outcome, next_observation_problem, start_observation_problem
+from liapq_ros.core.protocol import TrialKind
+from liapq_ros.lockstep.checks import (PossibleOutcomes, is_possible_outcome, next_observation_problem,
+                                       start_observation, start_observation_problem)
 
 
 def _tiny_game() -> GridGame:
@@ -27,6 +29,7 @@ def _tiny_game() -> GridGame:
 def test_the_learner_checks_accept_every_real_step_and_refuse_contradictions():
     game = _tiny_game()
     world = WorldSimulation(game, 3, 20)
+    outcomes = PossibleOutcomes(game)
     rng = np.random.default_rng(0)
     checked = 0
     for trial in range(1, 30):
@@ -39,6 +42,8 @@ def test_the_learner_checks_accept_every_real_step_and_refuse_contradictions():
             obs = world.advance([ActionReply(trial, obs.step, j, actions[j], solved) for j in range(2)])
             for robot in (0, 1):
                 assert next_observation_problem(game, 20, obs, previous, robot, actions[robot], solved) is None
+                assert next_observation_problem(game, 20, obs, previous, robot, actions[robot], solved, 1,
+                                                outcomes) is None
                 checked += 1
                 # The same observation with this robot's action changed is not the world's.
                 if obs.has_transition:
@@ -47,6 +52,8 @@ def test_the_learner_checks_accept_every_real_step_and_refuse_contradictions():
                     fake = StepObservation(obs.trial, obs.step, obs.state, game.encode_action(other), obs.rewards,
                                            obs.next_state, obs.terminal, obs.trial_end)
                     assert next_observation_problem(game, 20, fake, previous, robot, actions[robot], solved)
+                    assert next_observation_problem(game, 20, fake, previous, robot, actions[robot], solved, 1,
+                                                    outcomes)
     assert checked > 100
     # Contradictions of one step.
     start = world.start_trial(99, game.start_state)
@@ -74,3 +81,21 @@ def test_possible_outcomes_include_collisions_and_failures():
     assert is_possible_outcome(game, state, [2, 1], moved, (-0.04, -0.04))
     certain = GridGame.from_flat(width=3, height=3, starts=[0, 0, 2, 0], goals=[2, 2, 0, 2], success_probability=1.0)
     assert not is_possible_outcome(certain, state, [2, 1], moved, (-0.04, -0.04))
+    # Remembered, the same answers (asked twice: computed, then known).
+    for g in (game, certain):
+        remembered = PossibleOutcomes(g)
+        for _ in range(2):
+            for nxt, rewards in [(state, (-0.3, -0.3)), (state, (-0.04, -0.04)), (moved, (-0.04, -0.04)),
+                                 (moved, (-0.3, -0.04))]:
+                assert remembered.possible(state, g.encode_action([2, 1]), [2, 1], nxt, rewards) == \
+                    is_possible_outcome(g, state, [2, 1], nxt, rewards)
+
+
+def test_a_learner_builds_the_step_0_the_world_starts_a_trial_with():
+    game = _tiny_game()
+    world = WorldSimulation(game, 3, 20)
+    for trial, (state, kind) in enumerate([(game.start_state, TrialKind.LEARN), (5, TrialKind.VERIFY),
+                                           (game.terminal_state, TrialKind.PLAY),
+                                           (game.start_state, TrialKind.VERIFY_PLAY)], start=1):
+        assert start_observation(game, trial, state, int(kind)) == world.start_trial(trial, state, kind)
+        assert start_observation_problem(game, start_observation(game, trial, state, kind)) is None

@@ -14,7 +14,7 @@ from typing import Any, Mapping, Sequence
 
 from ..core.errors import ParameterError
 from ..core.game import GridGame
-from ..core.protocol import VERIFICATION_LOOP_VISITS, StepObservation, TrialKind
+from ..core.protocol import NO_ACTION, VERIFICATION_LOOP_VISITS, StepObservation, TrialKind
 from ..core.referee import (HALT_INTERRUPTED, HALT_MAX_ITERATIONS, HALT_MAX_TRIALS, HALT_MAX_WALL_TIME, HALT_PEER_LOST,
                             HALT_PLAYED, HALT_SOLVED)
 from ..core.parameters import game_signature
@@ -26,6 +26,24 @@ HALT_REASONS = (HALT_SOLVED, HALT_MAX_TRIALS, HALT_MAX_ITERATIONS, HALT_MAX_WALL
 
 class MalformedMessage(ValueError):
     """A message that does not follow the protocol (wrong size, out-of-range field, NaN)."""
+
+
+#: A learner remembers the possible outcomes of this many (state, joint action) pairs.
+OUTCOME_MEMORY = 1 << 16
+
+
+def start_observation(game: GridGame, trial: int, start_state: int, kind: int = TrialKind.LEARN) -> StepObservation:
+    """
+    Return step 0 of ``trial`` from ``start_state``: what ``WorldSimulation.start_trial`` returns.
+
+    A learner takes a trial's step 0 from the coordinator's command (the world does not
+    send it unless the learners' first actions are overdue), so both must build the same
+    observation: the start state, no transition, no rewards, the trial over at once only
+    in the terminal state.
+    """
+    terminal = start_state == game.terminal_state
+    return StepObservation(trial, 0, start_state, NO_ACTION, (0.0,) * game.num_robots, start_state, terminal,
+                           terminal, TrialKind(kind))
 
 
 def start_observation_problem(game: GridGame, obs: StepObservation) -> str | None:
@@ -43,7 +61,8 @@ def start_observation_problem(game: GridGame, obs: StepObservation) -> str | Non
 
 def next_observation_problem(game: GridGame, max_trial_steps: int, obs: StepObservation,
                              previous: StepObservation, robot: int, my_action: int,
-                             my_in_solved_state: bool, next_state_entries: int = 1) -> str | None:
+                             my_in_solved_state: bool, next_state_entries: int = 1,
+                             outcomes: "PossibleOutcomes | None" = None) -> str | None:
     """
     Why ``obs`` cannot follow ``previous`` given this learner's reply, or None.
 
@@ -53,7 +72,7 @@ def next_observation_problem(game: GridGame, max_trial_steps: int, obs: StepObse
     how often the trial has entered ``obs.next_state`` with this step (the start counts):
     a verification trial also ends after more than ``VERIFICATION_LOOP_VISITS``. A message
     that passes is indistinguishable from the world's own: without DDS security the topic
-    is not authenticated.
+    is not authenticated. ``outcomes`` remembers the game's outcomes (the same answers, faster).
     """
     if obs.trial != previous.trial or obs.step != previous.step + 1 or obs.kind != previous.kind:
         return "not the next step of the trial"
@@ -71,7 +90,9 @@ def next_observation_problem(game: GridGame, max_trial_steps: int, obs: StepObse
     actions = game.decode_action(obs.joint_action)
     if actions[robot] != my_action:
         return f"carries action {actions[robot]} for this robot, which sent {my_action}"
-    if not is_possible_outcome(game, obs.state, actions, obs.next_state, obs.rewards):
+    possible = (outcomes.possible(obs.state, obs.joint_action, actions, obs.next_state, obs.rewards)
+                if outcomes is not None else is_possible_outcome(game, obs.state, actions, obs.next_state, obs.rewards))
+    if not possible:
         return "the next state and rewards are not a possible outcome of the joint action"
     loop = TrialKind(obs.kind).verifies and next_state_entries > VERIFICATION_LOOP_VISITS
     if obs.trial_end != (obs.terminal or obs.step >= max_trial_steps or loop):
@@ -89,6 +110,34 @@ def is_possible_outcome(game: GridGame, state: int, actions: Sequence[int], next
         if nxt == next_state and tuple(paid) == rewards:
             return True
     return False
+
+
+class PossibleOutcomes:
+    """
+    :func:`is_possible_outcome`, remembered: the outcomes of a (state, joint action) are computed once.
+
+    A learner checks every observation; the outcomes of one joint action in one state are
+    at most 2^n (every robot's move succeeds or fails), and the same pairs come back
+    trial after trial. At most :data:`OUTCOME_MEMORY` pairs are kept (then it computes).
+    """
+
+    def __init__(self, game: GridGame):
+        self.game = game
+        self._known: dict[tuple[int, int], frozenset] = {}
+        self._successes = list(product((True, False) if game.success_probability < 1.0 else (True,),
+                                       repeat=game.num_robots))
+
+    def possible(self, state: int, joint_action: int, actions: Sequence[int], next_state: int,
+                 rewards: Sequence[float]) -> bool:
+        """Whether some success/failure of ``actions`` in ``state`` gives exactly ``next_state`` and ``rewards``."""
+        key = (state, joint_action)
+        known = self._known.get(key)
+        if known is None:
+            known = frozenset((nxt, tuple(paid)) for nxt, paid in
+                              (self.game.outcome(state, actions, successes) for successes in self._successes))
+            if len(self._known) < OUTCOME_MEMORY:
+                self._known[key] = known
+        return (next_state, tuple(rewards)) in known
 
 
 def protocol_parameters_json(values: Mapping[str, Any], run: int) -> str:

@@ -1,4 +1,4 @@
-"""Robot j's side of the lock step: hello, commanded step 0s, answers, reports, halt."""
+"""Robot j's side of the lock step: hello, each trial's start from its command, answers, reports, halt."""
 
 from __future__ import annotations
 
@@ -9,15 +9,15 @@ from typing import Any, Callable, Mapping
 from ..core.errors import ParameterError
 from ..core.game import GridGame
 from ..core.protocol import NO_STATE, ActionReply, StepObservation, TrialKind, TrialReport
-from .checks import (HALT_REASONS, MalformedMessage, compare_game_parameters, next_observation_problem,
-                     parse_game_parameters, start_observation_problem)
+from .checks import (HALT_REASONS, MalformedMessage, PossibleOutcomes, compare_game_parameters,
+                     next_observation_problem, parse_game_parameters, start_observation)
 from .drops import Drops
 from .membership import NOT_TAKEN_AFTER_S, RunMembership, TrialCommand, drop_foreign, run_of
 from .world import Log, no_log
 
 #: A learner listens this long for another learner of its robot before it says "ready".
 CLAIM_PERIOD_S = 1.0
-#: At most this many commanded or early step-0 messages are kept (injected ones included).
+#: At most this many commands heard before the game parameters are kept (injected ones included).
 MAX_PENDING = 8
 
 
@@ -27,7 +27,7 @@ class LearnerPhase(enum.Enum):
     JOINING = "joining"                 # before its hello: checking the game, claiming its robot
     READY = "ready"                     # said hello; no observation taken yet
     IN_TRIAL = "in_trial"               # answered an observation of the open trial with an action
-    BETWEEN_TRIALS = "between_trials"   # reported the last trial; the next one's step 0 awaited
+    BETWEEN_TRIALS = "between_trials"   # reported the last trial; the next one's command awaited
     HALTED = "halted"
 
 
@@ -48,14 +48,18 @@ class LearnerProtocol:
     * The run is the coordinator's whose game it accepted (:class:`~.membership.RunMembership`);
       trial commands and the halt of another run, and observations of a world the trial's
       command did not name, are dropped as foreign.
-    * Step 0 of a trial only for the trial after the last command read on
-      ``/coordinator/trial_start`` that names this learner, and in the commanded start
-      state, from the commanded world; a step 0 before its command waits for it (bounded
-      by :data:`MAX_PENDING`).
-    * Every later step must be the next step of the open trial, start where the previous
-      one ended, carry this robot's own action and be a possible outcome of the game.
-    * A repeat of the last observation is answered with the cached reply; a different
-      observation for the same step is dropped.
+    * A trial starts with its command on ``/coordinator/trial_start``, only for the trial
+      after the last command read that names this learner: its step 0 is the command's
+      start state (:func:`~.checks.start_observation`), answered at once with the first
+      action (or, in the terminal state, the report); the world does not send step 0
+      unless that action is overdue, and then it is a repeat. So a trial costs one
+      round less than with a world-sent step 0 (docs/topics.md, "The lock step").
+    * Every later step must come from the commanded world, be the next step of the open
+      trial, start where the previous one ended, carry this robot's own action and be a
+      possible outcome of the game.
+    * A repeat of the last observation (step 0 included) is answered with the cached
+      reply; a different observation for the same step, or a step 0 that is not the
+      commanded start, is dropped.
     * The commands name every robot's learner process: a new one for another robot (the
       coordinator took a restarted learner) makes this learner drop its solved labels, the
       joint behaviour they were decided against is gone. A command that names another
@@ -65,7 +69,7 @@ class LearnerProtocol:
 
     * A trial's kind (``core.protocol.TrialKind``) is the command's, and every observation
       of the trial carries it. The first deployment trial (``PLAY``) ends learning: before
-      its step 0 is answered, ``on_learning_over(last reported trial)`` runs (the node
+      its command is answered, ``on_learning_over(last reported trial)`` runs (the node
       saves the tables and publishes the final policy) and the learner switches to its
       deployment stream (``core.deployment``).
 
@@ -95,7 +99,7 @@ class LearnerProtocol:
         self.hello_at: float | None = None
         self.started = False                       # took an observation
         self.halted = False
-        self.current_trial: int | None = None      # trial of the last step 0 taken
+        self.current_trial: int | None = None      # trial of the last command taken
         self.trial_world = 0                       # the world process of the open trial
         self.last_reported_trial = 0               # trial of the last report sent
         self.trial_open = False
@@ -103,12 +107,11 @@ class LearnerProtocol:
         self.last_reply: ActionReply | TrialReport | None = None
         self.last_action = -1
         self.last_in_solved = False
-        self.commanded: dict[int, tuple[int, TrialKind, int]] = {}  # trial -> (start state, kind, world)
+        self.outcomes = PossibleOutcomes(game)      # the observation checks' memory
         self.entries: dict[int, int] = {}                           # joint state -> entries in this trial
         self.on_learning_over = on_learning_over
         self.deploying = False
         self.last_command: int | None = None                       # the last trial commanded
-        self.early: dict[tuple[int, int, TrialKind, int], StepObservation] = {}   # step 0 before its command
         self.partner_instances: dict[int, int] = {}                # robot -> learner process (commands)
         self.dirty = False                          # learned since the last checkpoint
         self.resent = 0
@@ -203,7 +206,7 @@ class LearnerProtocol:
     # The lock step
     # ----------------------------------------------------------------------------------
     def on_trial_start(self, command: TrialCommand, now: float = 0.0) -> Answer | None:
-        """Take the coordinator's command: its step 0 will be accepted, if the command names this learner."""
+        """Take the coordinator's command, if it names this learner: its step 0, answered (the first action)."""
         ours = self.membership.ours(command.run, "trial commands")
         if ours is None:
             self.unbound = self.unbound[-MAX_PENDING:] + [("command", command)]
@@ -225,15 +228,10 @@ class LearnerProtocol:
         self.membership.joined = True
         self._follow_partners(command.learners)
         self.last_command = trial
-        kind = TrialKind(command.kind)
-        self.commanded[trial] = (command.start_state, kind, command.world)
-        while len(self.commanded) > MAX_PENDING:
-            del self.commanded[max(self.commanded)]
-            self.drops.drop_out_of_protocol("too many commands")
-        obs = self.early.pop((trial, command.start_state, kind, command.world), None)
-        if obs is not None and not self.halted:
-            return self._take_start(obs, command.world)
-        return None
+        if self.halted or not self.said_hello:
+            return None     # (a command names only a learner whose hello the coordinator heard)
+        return self._take_start(start_observation(self.game, trial, command.start_state, command.kind),
+                                command.world)
 
     def _not_taken(self, command: TrialCommand, taken: int, now: float) -> None:
         """Give way (:class:`ParameterError`) to the learner a command takes for this robot, if this one is out."""
@@ -275,19 +273,16 @@ class LearnerProtocol:
                 return Answer(self.last_reply, repeated=True)
             self.drops.drop_out_of_protocol("another observation for the same step")
             return None
-        if obs.step == 0:
-            if (start_observation_problem(self.game, obs) is not None
-                    or (self.current_trial is not None and obs.trial <= self.current_trial)):
-                self.drops.drop_out_of_protocol("not a new trial's step 0")
-                return None
-            return self._take_start(obs, world)     # kept until its command if it is not the commanded one
         if world != self.trial_world:
             drop_foreign(self.drops, self.log, f"world instance {world}", "observations", self.run)
+            return None
+        if obs.step == 0:
+            self.drops.drop_out_of_protocol("a step 0 that is not the commanded start")
             return None
         entries = self.entries.get(obs.next_state, 0) + 1
         if not self.trial_open or next_observation_problem(
                 self.game, self.max_trial_steps, obs, last, self.robot, self.last_action,
-                self.last_in_solved, entries) is not None:
+                self.last_in_solved, entries, self.outcomes) is not None:
             self.drops.drop_out_of_protocol("does not continue the lock step")
             return None
         self.entries[obs.next_state] = entries
@@ -320,15 +315,7 @@ class LearnerProtocol:
             **self.drops.counters(), "resent": self.resent, "aborted_trials": self.aborted_trials,
         }
 
-    def _take_start(self, obs: StepObservation, world: int) -> Answer | None:
-        if self.commanded.get(obs.trial) != (obs.state, obs.kind, world):
-            # Another start than commanded: a fake step 0, or a fake command that the real
-            # one will replace. Keep it until a command for it comes (bounded).
-            self.early[(obs.trial, obs.state, TrialKind(obs.kind), world)] = obs
-            while len(self.early) > MAX_PENDING:
-                del self.early[max(self.early)]
-                self.drops.drop_out_of_protocol("too many early step 0s")
-            return None
+    def _take_start(self, obs: StepObservation, world: int) -> Answer:
         if self.trial_open:
             # The trial in progress was aborted (a peer restarted): what was learned in it
             # stays learned, it is neither labeled nor reported.
@@ -336,11 +323,6 @@ class LearnerProtocol:
             self.log("info", f"trial {self.current_trial} aborted; trial {obs.trial} starts")
         self.current_trial = obs.trial
         self.trial_world = world
-        for trial in [t for t in self.commanded if t <= obs.trial]:
-            del self.commanded[trial]
-        for key in [k for k in self.early if k[0] <= obs.trial]:
-            del self.early[key]
-            self.drops.drop_out_of_protocol("an early step 0 of a past trial")
         self.entries = {obs.state: 1}
         if obs.kind == TrialKind.PLAY and not self.deploying:
             self.deploying = True

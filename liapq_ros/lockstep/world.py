@@ -15,6 +15,8 @@ from .membership import RunMembership, TrialCommand, drop_foreign, run_of
 
 #: An observation whose answers have not all come after this many seconds is said again.
 RESEND_AFTER_S = 1.0
+#: At most this many first actions of a trial not commanded yet are kept per robot.
+MAX_EARLY_ACTIONS = 4
 
 Log = Callable[[str, str], None]
 
@@ -45,18 +47,24 @@ class WorldProtocol:
       (``core.protocol.TrialKind``) goes with every observation of the trial; the first
       deployment trial switches the world to its deployment stream (``core.deployment``).
     * A trial starts when its command is in, the game is checked and every learner is
-      there (``ready``: alive and matched); its step 0 is the first observation.
+      there (``ready``: alive and matched). Its step 0 is not sent: the learners take it
+      from the command too and answer it with their first actions, so the first
+      observation sent is step 1 (``on_started`` is told of the start, e.g. to pace it, or
+      to say the outcome of a trial that starts in the terminal state).
     * An action only from robot j on robot j's topic, from the learner process the trial's
       command names for robot j (else foreign), for the current (trial, step), the first
-      for it; with every action in, the next observation (or the trial's end).
-    * An observation whose answers are overdue (:data:`RESEND_AFTER_S`) is said again,
-      not while a learner is missing (the world pauses).
+      for it; with every action in, the next observation (or the trial's end). A first
+      action (step 0) of a later trial than the world's can come before the world has
+      the command: it is kept (at most :data:`MAX_EARLY_ACTIONS` per robot) and taken
+      when the trial starts, if it is of the learner process the command names.
+    * An observation whose answers are overdue (:data:`RESEND_AFTER_S`) is said again
+      (step 0 too: then it is sent), not while a learner is missing (the world pauses).
 
     Each method returns the observation to publish, or None.
     """
 
     def __init__(self, game: GridGame, values: Mapping[str, Any], drops: Drops | None = None, log: Log = no_log,
-                 instance: int = 1):
+                 instance: int = 1, on_started: Callable[[StepObservation], None] | None = None):
         self.game = game
         self.values = values
         self.instance = instance
@@ -73,6 +81,8 @@ class WorldProtocol:
         self.deploying = False
         self.observation: StepObservation | None = None
         self.replies: list[ActionReply | None] = [None] * game.num_robots
+        self.early: dict[tuple[int, int, int], ActionReply] = {}   # (robot, trial, learner) -> first action
+        self.on_started = on_started
         self.last_publish = -math.inf
         self.paused = False
         self.resent = 0
@@ -132,6 +142,7 @@ class WorldProtocol:
         if not ours:
             return None
         if command.world != self.instance:
+            self._forget_early_before(command.trial)
             self._not_taken(command)
             return None
         # Trial numbers come from the coordinator and go up by one, also after an aborted
@@ -141,6 +152,7 @@ class WorldProtocol:
         if current and not self.waiting_to_be_taken and command.trial != current + 1:
             self.drops.drop_out_of_protocol("not the next trial")
             return None
+        self._forget_early_before(command.trial)
         if not self.simulation.trial_over or self.pending_start is not None:
             self.aborted_trials += 1
             self.log("warning", f"trial {current} aborted by the coordinator; trial {command.trial} starts")
@@ -152,6 +164,12 @@ class WorldProtocol:
         self.observation = None
         self.pending_start = command
         return self.try_start(ready, now)
+
+    def _forget_early_before(self, trial: int) -> None:
+        """Drop the first actions kept for trials before ``trial`` (commanded: they will not start here)."""
+        for key in [k for k in self.early if k[1] < trial]:
+            del self.early[key]
+            self.drops.drop_out_of_protocol("a first action of a trial that did not start here")
 
     def _not_taken(self, command: TrialCommand) -> None:
         """Stand aside: a command for another world (this one is not, or no longer, part of the trials)."""
@@ -174,11 +192,31 @@ class WorldProtocol:
         if command.kind == TrialKind.PLAY and not self.deploying:
             self.deploying = True
             self.simulation.begin_deployment(self.values["seed"])
-        return self._next(self.simulation.start_trial(command.trial, command.start_state, command.kind), now)
+        # Step 0 is not sent: the learners have it from the command.
+        start = self._next(self.simulation.start_trial(command.trial, command.start_state, command.kind), now,
+                           sent=False)
+        if self.on_started is not None:
+            self.on_started(start)
+        early, self.early = self.early, {}
+        for (robot, trial, learner), reply in early.items():
+            if trial != start.trial:
+                self.drops.drop_out_of_protocol("a first action of another trial")
+            elif robot >= len(self.learners) or learner != self.learners[robot]:
+                drop_foreign(self.drops, self.log, f"learner instance {learner} on robot {robot}'s topic",
+                             "actions", self.run)
+            elif not start.trial_end and self.replies[robot] is None:
+                self.replies[robot] = reply
+            else:
+                self.drops.drop_out_of_protocol("not an answer to the current observation")
+        if not start.trial_end and all(r is not None for r in self.replies):
+            return self._next(self.simulation.advance(self.replies), now)
+        return None
 
     def on_action(self, robot: int, reply: ActionReply, now: float, instance: int = 0) -> StepObservation | None:
         """Take robot ``robot``'s action (heard on its topic, from learner ``instance``); the next observation."""
         obs = self.observation
+        if reply.step == 0 and reply.robot == robot and reply.trial > self.simulation.trial:
+            return self._keep_early(robot, reply, instance)
         if obs is not None and robot < len(self.learners) and instance != self.learners[robot]:
             drop_foreign(self.drops, self.log, f"learner instance {instance} on robot {robot}'s topic", "actions",
                          self.run)
@@ -190,6 +228,19 @@ class WorldProtocol:
         self.replies[robot] = reply
         if all(r is not None for r in self.replies):
             return self._next(self.simulation.advance(self.replies), now)
+        return None
+
+    def _keep_early(self, robot: int, reply: ActionReply, instance: int) -> None:
+        """Keep the first action of a trial this world has not started (bounded; the lowest trials stay)."""
+        key = (robot, reply.trial, instance)
+        if key in self.early:
+            self.drops.drop_out_of_protocol("a second first action")
+            return None
+        self.early[key] = reply
+        mine = sorted(k for k in self.early if k[0] == robot)
+        if len(mine) > MAX_EARLY_ACTIONS:
+            del self.early[mine[-1]]
+            self.drops.drop_out_of_protocol("too many first actions of trials not started")
         return None
 
     def on_presence(self, lost: Sequence[int], all_present: bool, ready: bool, now: float) -> StepObservation | None:
@@ -242,9 +293,9 @@ class WorldProtocol:
                 "steps_published": self.steps_published, **self.drops.counters(), "resent": self.resent,
                 "aborted_trials": self.aborted_trials}
 
-    def _next(self, obs: StepObservation, now: float) -> StepObservation:
+    def _next(self, obs: StepObservation, now: float, sent: bool = True) -> StepObservation:
         self.observation = obs
         self.replies = [None] * self.game.num_robots
-        self.steps_published += 1
+        self.steps_published += sent
         self.last_publish = now
         return obs

@@ -37,7 +37,7 @@ from ..core.referee import HALT_INTERRUPTED, HALT_PEER_LOST, TrialReferee
 from ..core.results import PLAY_SUMMARY_JSON, TrialsCsvWriter, write_json, write_summary
 from ..lockstep.checks import protocol_parameters_json
 from ..lockstep.coordinator import CoordinatorProtocol, Finish, Halt, StartTrial
-from ..messages import (CoordinatorHeartbeat, decode_policy, decode_report, decode_trial_outcome,
+from ..messages import (CoordinatorHeartbeat, decode_policy, decode_report_raw, decode_trial_outcome,
                         decode_world_heartbeat, encode_coordinator_heartbeat, encode_trial_start, halt_text,
                         new_instance_id)
 from .base import STATUS_PERIOD_S, ProtocolNode
@@ -77,7 +77,7 @@ class CoordinatorNode(ProtocolNode):
         self.heartbeat_pub = self.create_publisher(Int64MultiArray, COORDINATOR_HEARTBEAT_TOPIC, HEARTBEAT_QOS)
         for j in range(n):
             self.create_subscription(Int64MultiArray, robot_topic(j, "trial_report"),
-                                     lambda msg, j=j: self.on_report(j, msg), PROTOCOL_QOS)
+                                     lambda raw, j=j: self.on_report(j, raw), PROTOCOL_QOS, raw=True)
             self.create_subscription(Int64MultiArray, robot_topic(j, "policy"),
                                      lambda msg, j=j: self.on_policy(j, msg), LATCHED_SUB_QOS)
         self.learners = [PeerPresence(self, Int64MultiArray, robot_topic(j, "heartbeat"),
@@ -182,8 +182,8 @@ class CoordinatorNode(ProtocolNode):
     # ----------------------------------------------------------------------------------
     # Trials
     # ----------------------------------------------------------------------------------
-    def on_report(self, robot: int, msg: Int64MultiArray) -> None:
-        decoded = self.decoded(decode_report, self.game, msg)
+    def on_report(self, robot: int, raw: bytes) -> None:
+        decoded = self.decoded(decode_report_raw, self.game, raw)
         if decoded is not None:
             report, instance = decoded
             self.carry_out(self.protocol.on_report(robot, report, instance, time.monotonic()))

@@ -3,7 +3,8 @@ The learner node: one per robot, running IAPQ, LIAPQ or APQ on what the world pu
 
     ros2 run liapq_ros learner --ros-args -r __ns:=/robot_0 --params-file game.yaml --params-file robot_0.yaml
 
-It answers every ``/world/step`` observation with its action on ``/robot_<j>/action`` (or,
+It answers every trial command that names it (``/coordinator/trial_start``: the trial's
+step 0) and every ``/world/step`` observation with its action on ``/robot_<j>/action`` (or,
 at the end of a trial, with its report on ``/robot_<j>/trial_report``), publishes its
 "start state solved" flag (latched), its progress, its heartbeat, and its greedy policy at
 evaluation checkpoints and at halt. With ``output_dir`` set it saves its tables there every
@@ -28,8 +29,8 @@ from ..core.learner import make_learner
 from ..core.parameters import LEARNER, game_from_parameters, learner_config_from_parameters, robot_index_of
 from ..core.protocol import ActionReply
 from ..lockstep.learner import Answer, LearnerProtocol
-from ..messages import (LearnerHeartbeat, decode_step, decode_trial_start, encode_action, encode_learner_heartbeat,
-                        encode_policy, encode_report, parse_halt)
+from ..messages import (LearnerHeartbeat, decode_trial_start, encode_action_raw, encode_learner_heartbeat,
+                        encode_policy, encode_report_raw, parse_halt, step_codec)
 from .base import STATUS_PERIOD_S, ProtocolNode
 from .learner_tables import LearnerTables, check_namespace
 from .parameters import declare_from_schema
@@ -72,7 +73,9 @@ class LearnerNode(ProtocolNode):
         self.policy_pub = self.create_publisher(Int64MultiArray, robot_topic(j, "policy"), LATCHED_QOS)
         self.progress_pub = self.create_publisher(DiagnosticStatus, robot_topic(j, "progress"), MONITOR_QOS)
         self.heartbeat_pub = self.create_publisher(Int64MultiArray, robot_topic(j, "heartbeat"), HEARTBEAT_QOS)
-        self.step_sub = self.create_subscription(Float64MultiArray, STEP_TOPIC, self.on_step, PROTOCOL_QOS)
+        # The lock-step messages are read and written as their serialized bytes (messages.RawArray).
+        self.step_codec = step_codec(self.game)
+        self.step_sub = self.create_subscription(Float64MultiArray, STEP_TOPIC, self.on_step, PROTOCOL_QOS, raw=True)
         self.create_subscription(Int64MultiArray, TRIAL_START_TOPIC, self.on_trial_start, LATCHED_SUB_QOS)
         self.create_subscription(Int64MultiArray, robot_topic(j, "heartbeat"), self.on_heartbeat, HEARTBEAT_QOS)
         self.create_subscription(String, HALT_TOPIC, self.on_halt, LATCHED_SUB_QOS)
@@ -121,7 +124,7 @@ class LearnerNode(ProtocolNode):
                    and self.action_pub.get_subscription_count() >= 1)
         hello = None if self.done else self.protocol.hello(matched, time.monotonic())
         if hello is not None:
-            self.report_pub.publish(encode_report(hello, self.instance))
+            self.report_pub.publish(encode_report_raw(hello, self.instance))
 
     def on_trial_start(self, msg: Int64MultiArray) -> None:
         command = self.decoded(decode_trial_start, self.game, msg)
@@ -129,10 +132,10 @@ class LearnerNode(ProtocolNode):
             self.send(self.guard(self.protocol.on_trial_start, command, time.monotonic()))
             self.publish_solved_flag()      # the command may have cost labels (a partner restarted)
 
-    def on_step(self, msg: Float64MultiArray) -> None:
+    def on_step(self, raw: bytes) -> None:
         if self.protocol.halted or self.done:
             return
-        decoded = self.decoded(decode_step, self.game, msg)
+        decoded = self.decoded(self.step_codec.decode_raw, raw)
         if decoded is not None:
             self.send(self.guard(self.protocol.on_step, *decoded))
 
@@ -142,9 +145,9 @@ class LearnerNode(ProtocolNode):
             return
         reply = answer.reply
         if isinstance(reply, ActionReply):
-            self.action_pub.publish(encode_action(reply, self.instance))
+            self.action_pub.publish(encode_action_raw(reply, self.instance))
             return
-        self.report_pub.publish(encode_report(reply, self.instance))
+        self.report_pub.publish(encode_report_raw(reply, self.instance))
         if answer.repeated:
             return
         self.publish_solved_flag()

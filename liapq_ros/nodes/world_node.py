@@ -25,8 +25,8 @@ from ..core.parameters import WORLD, game_from_parameters
 from ..core.protocol import StepObservation
 from ..lockstep.world import WorldProtocol
 from ..markers import world_markers
-from ..messages import (WorldHeartbeat, decode_action, decode_trial_start, encode_step, encode_trial_outcome,
-                        encode_world_heartbeat, parse_halt)
+from ..messages import (WorldHeartbeat, decode_action_raw, decode_trial_start, encode_trial_outcome,
+                        encode_world_heartbeat, parse_halt, step_codec)
 from .base import STATUS_PERIOD_S, ProtocolNode
 from .parameters import declare_from_schema
 from .peers import PeerPresence, accept_learner_heartbeat
@@ -47,7 +47,8 @@ class WorldNode(ProtocolNode):
         super().__init__("world")
         values = declare_from_schema(self, WORLD)
         self.game = game_from_parameters(values)
-        self.protocol = WorldProtocol(self.game, values, self.drops, self.log, self.instance)
+        self.protocol = WorldProtocol(self.game, values, self.drops, self.log, self.instance, self.on_started)
+        self.step_codec = step_codec(self.game)
         n = self.game.num_robots
         self.step_pub = self.create_publisher(Float64MultiArray, STEP_TOPIC, PROTOCOL_QOS)
         self.outcome_pub = self.create_publisher(Float64MultiArray, TRIAL_OUTCOME_TOPIC, PROTOCOL_QOS)
@@ -60,9 +61,10 @@ class WorldNode(ProtocolNode):
         self.marker_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, LATCHED_QOS)
         self.status_pub = self.create_publisher(DiagnosticStatus, WORLD_STATUS_TOPIC, MONITOR_QOS)
         self.heartbeat_pub = self.create_publisher(Int64MultiArray, WORLD_HEARTBEAT_TOPIC, HEARTBEAT_QOS)
+        # The lock-step messages are read and written as their serialized bytes (messages.RawArray).
         self.action_subs = [
             self.create_subscription(Int64MultiArray, robot_topic(j, "action"),
-                                     lambda msg, j=j: self.on_action(j, msg), PROTOCOL_QOS)
+                                     lambda raw, j=j: self.on_action(j, raw), PROTOCOL_QOS, raw=True)
             for j in range(n)]
         self.learners = [PeerPresence(self, Int64MultiArray, robot_topic(j, "heartbeat"),
                                       lambda msg, j=j: accept_learner_heartbeat(self, msg, j), self.on_presence)
@@ -119,12 +121,23 @@ class WorldNode(ProtocolNode):
             obs, self.held = self.held, None
             self.send_observation(obs)
 
+    def on_started(self, start: StepObservation) -> None:
+        """Count a started trial (its step 0 is not sent) as an observation for ``step_rate``; say its end."""
+        if self.step_period:
+            self.last_sent = max(time.monotonic(), self.last_sent + self.step_period)
+        if start.trial_end:     # it started in the terminal state: over at once
+            self.publish_outcome(start)
+
+    def publish_outcome(self, obs: StepObservation) -> None:
+        outcome = self.protocol.simulation.outcome
+        if outcome is not None and outcome.trial == obs.trial:
+            self.outcome_pub.publish(encode_trial_outcome(outcome, self.instance))
+
     def send_observation(self, obs: StepObservation) -> None:
         self.last_sent = time.monotonic()
-        self.step_pub.publish(encode_step(self.game, obs, self.instance))
-        outcome = self.protocol.simulation.outcome
-        if obs.trial_end and outcome is not None and outcome.trial == obs.trial:
-            self.outcome_pub.publish(encode_trial_outcome(outcome, self.instance))
+        self.step_pub.publish(self.step_codec.encode_raw(obs, self.instance))
+        if obs.trial_end:
+            self.publish_outcome(obs)
 
     def on_game_parameters(self, msg: String) -> None:
         run = self.protocol.run
@@ -137,8 +150,8 @@ class WorldNode(ProtocolNode):
         if command is not None:
             self.publish(self.protocol.on_trial_start(command, self.ready(), time.monotonic()))
 
-    def on_action(self, robot: int, msg: Int64MultiArray) -> None:
-        decoded = self.decoded(decode_action, self.game, msg)
+    def on_action(self, robot: int, raw: bytes) -> None:
+        decoded = self.decoded(decode_action_raw, self.game, raw)
         if decoded is not None:
             reply, instance = decoded
             self.publish(self.protocol.on_action(robot, reply, time.monotonic(), instance))
