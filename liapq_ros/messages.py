@@ -42,35 +42,54 @@ class RawArray:
     A ``Float64MultiArray`` or ``Int64MultiArray`` of ``size`` values labelled ``label``, as serialized bytes.
 
     What DDS carries is the message's CDR serialization: a fixed prefix (the encapsulation,
-    the layout with its label, the array's length) and the values. The prefix is taken
-    from rclpy's own serialization of a message of that layout, so the bytes are exactly
-    what publishing the message object would send (``ros2 topic echo`` shows the same).
-    :meth:`encode` packs values after the prefix; :meth:`values` unpacks bytes with that
-    prefix and reads anything else (another layout, another byte order) as a message.
+    the layout with its label, the array's length, alignment padding) and the values.
+    :meth:`encode` packs values after the prefix; :meth:`values` unpacks bytes that carry
+    this prefix (padding bytes are not compared: the type support leaves them as they
+    were) and reads anything else (another layout, another byte order) as a message. The
+    prefix is checked against rclpy's own serialization of the message and read back by
+    its type support, so the bytes are the message ``ros2 topic echo`` shows; should that
+    check fail (another encoding), every message goes through the type support instead.
     """
 
     def __init__(self, msg_type, label: str, size: int):
-        from rclpy.serialization import serialize_message
+        from rclpy.serialization import deserialize_message, serialize_message
 
         self.msg_type = msg_type
         code = "d" if msg_type is Float64MultiArray else "q"
         kind = float if code == "d" else int
-        template = [kind(i + 1) for i in range(size)]
-        wire = serialize_message(msg_type(layout=_layout(label, size), data=template))
+        template = msg_type(layout=_layout(label, size), data=[kind(i + 1) for i in range(size)])
+        wire = serialize_message(template)
         order = "<" if wire[1] == 1 else ">"          # the encapsulation: CDR little or big endian
         self.struct = struct.Struct(f"{order}{size}{code}")
-        self.prefix = wire[:len(wire) - self.struct.size]
-        self.length = len(wire)
-        if self.prefix + self.struct.pack(*template) != wire:
-            raise RuntimeError(f"cannot write {msg_type.__name__} bytes of layout {label!r}")
+        self.prefix, self.fields = _cdr_array_prefix(label, size, order, self.struct.size // size)
+        self.length = len(self.prefix) + self.struct.size
+        packed = self.struct.pack(*template.data)
+        self.fast = (len(wire) == self.length and self._has_prefix(wire) and wire[len(self.prefix):] == packed
+                     and deserialize_message(self.prefix + packed, msg_type) == template)
+
+    def _has_prefix(self, raw: bytes) -> bool:
+        prefix = self.prefix
+        return all(raw[a:b] == prefix[a:b] for a, b in self.fields)
 
     def encode(self, values: Sequence) -> bytes:
         """Return the serialized message of ``values`` (exactly ``size`` of them)."""
-        return self.prefix + self.struct.pack(*values)
+        if self.fast:
+            return self.prefix + self.struct.pack(*values)
+        from rclpy.serialization import serialize_message
+
+        msg = self.msg_type(data=values)
+        msg.layout = _layout(*self._label_and_size())
+        return serialize_message(msg)
+
+    def _label_and_size(self) -> tuple[str, int]:
+        from rclpy.serialization import deserialize_message
+
+        dim = deserialize_message(self.prefix + bytes(self.struct.size), self.msg_type).layout.dim[0]
+        return dim.label, dim.size
 
     def values(self, raw: bytes) -> tuple:
         """Return the values of a serialized message (:class:`MalformedMessage` if it is not one)."""
-        if len(raw) == self.length and raw.startswith(self.prefix):
+        if self.fast and len(raw) == self.length and self._has_prefix(raw):
             return self.struct.unpack_from(raw, len(self.prefix))
         from rclpy.serialization import deserialize_message
 
@@ -78,6 +97,34 @@ class RawArray:
             return tuple(deserialize_message(raw, self.msg_type).data)
         except Exception as exc:  # noqa: BLE001 - whatever the type support says of bad bytes
             raise MalformedMessage(f"not a {self.msg_type.__name__}: {exc}") from None
+
+
+def _cdr_array_prefix(label: str, size: int, order: str, element: int) -> tuple[bytes, list[tuple[int, int]]]:
+    """
+    Return the CDR bytes of a one-dimension ``*MultiArray`` before its values, and where its fields are.
+
+    The encapsulation (plain CDR, the byte order), the layout (one dimension: its label,
+    size and stride; ``data_offset`` 0) and the values' count, each aligned to its size
+    from the end of the encapsulation, the padding zero; then the padding to the values.
+    """
+    out = bytearray(b"\x00\x01\x00\x00" if order == "<" else b"\x00\x00\x00\x00")
+    fields = [(0, 4)]
+
+    def put(data: bytes, align: int) -> None:
+        out.extend(bytes(-(len(out) - 4) % align))
+        start = len(out)
+        out.extend(data)
+        if fields[-1][1] == start:
+            fields[-1] = (fields[-1][0], len(out))
+        else:
+            fields.append((start, len(out)))
+
+    text = label.encode() + b"\x00"
+    put(struct.pack(order + "I", 1), 4)                             # one dimension
+    put(struct.pack(order + "I", len(text)) + text, 4)              # its label
+    put(struct.pack(order + "4I", size, size, 0, size), 4)          # size, stride, data_offset, the values' count
+    out.extend(bytes(-(len(out) - 4) % element))
+    return bytes(out), fields
 
 
 _RAW_ARRAYS: dict[tuple, RawArray] = {}

@@ -171,3 +171,43 @@ def test_a_learner_node_refuses_to_resume_from_a_damaged_checkpoint(tmp_path, is
     assert "Traceback" not in result.stderr and elapsed < 2.0
     assert not list(out.glob("*.tmp"))          # the leftover temporary was removed
     assert os.path.exists(out / "robot_0_tables.npz")      # the damaged file is kept for a human
+
+
+class _Logger:
+    def info(self, text: str) -> None:
+        pass
+
+
+def _tables(directory: Path):
+    from liapq_ros.core.parameters import LEARNER, resolve_node_parameters
+    from liapq_ros.nodes.learner_tables import LearnerTables
+
+    values = resolve_node_parameters(LEARNER, {"width": 8, "height": 8, "starts": [0, 0, 7, 0],
+                                               "goals": [7, 4, 0, 4], "output_dir": str(directory)})
+    return LearnerTables(values, 0, 77, _Logger())
+
+
+def test_a_background_checkpoint_is_the_tables_when_it_was_taken_and_a_failed_one_is_raised(tmp_path):
+    path, learner = _trained(tmp_path / "reference")
+    tables = _tables(tmp_path / "run")
+    assert tables.checkpoint(learner, 5)
+    learner.observe(1, 2, -0.04, 3)         # the node goes on learning: not in this checkpoint
+    tables.wait()
+    arrays, meta = load_checkpoint(tables.path)
+    reference, _ = load_checkpoint(path)
+    assert meta["node"]["trial"] == 5 and not meta["node"]["halted"] and tables.saves == 1
+    for name in ("q", "updates", "history", "states"):
+        assert np.array_equal(arrays[name], reference[name]), name
+    # The final save waits for a background one, so no older snapshot replaces it.
+    assert tables.checkpoint(learner, 6)
+    assert tables.save(learner, 7, True)
+    assert load_checkpoint(tables.path)[1]["node"]["trial"] == 7 and tables.saves == 3
+    # A background checkpoint that cannot be written: its error, at the next look.
+    directory = tables.path.parent
+    directory.rename(tmp_path / "moved")
+    directory.write_text("a file where the output directory was")
+    assert tables.checkpoint(learner, 8)
+    with pytest.raises(OSError, match=r"cannot write .*robot_0_tables.npz: \[Errno \d+ E[A-Z]+\]"):
+        tables.wait()
+    tables.wait()                           # said once
+    tables.poll()

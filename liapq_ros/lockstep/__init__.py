@@ -4,12 +4,13 @@ The lock-step protocol of the ROS graph, without ROS: what each node accepts and
 One state machine per kind of node, each with an explicit phase:
 
 * :class:`~.world.WorldProtocol` (:class:`~.world.WorldPhase`): starts the commanded
-  trials, steps the game when every learner's action for the current observation is in,
-  says an overdue observation again, pauses while a learner is missing;
+  trials (without sending their step 0), steps the game when every learner's action for
+  the current observation is in (a first action may come before the command: it is
+  kept), says an overdue observation again, pauses while a learner is missing;
 * :class:`~.learner.LearnerProtocol` (:class:`~.learner.LearnerPhase`): says hello, takes
-  a trial's step 0 only as commanded, learns from each observation that continues the
-  lock step and answers it (an action, or the end-of-trial report), answers a repeat with
-  its cached reply;
+  a trial's step 0 from its command and answers it with its first action, learns from
+  each observation that continues the lock step and answers it (an action, or the
+  end-of-trial report), answers a repeat with its cached reply;
 * :class:`~.coordinator.CoordinatorProtocol` (:class:`~.coordinator.CoordinatorPhase`):
   starts trial 1 when everyone is there, decides after every trial's reports (halt by
   Definition 3 or a budget, or the next start state), aborts a trial when a peer
@@ -30,8 +31,8 @@ Where the protocol is meant to grow:
   coordinator drives a referee through ``decide``, ``wants_evaluation``, ``evaluate``,
   ``record_evaluation``, ``summary``, ``flush_records``, ``records`` and ``budget``;
 * a new field of a trial command or a report travels in :class:`~.coordinator.StartTrial`
-  and ``core.protocol.TrialReport``; an answer that carries more (a report riding on the
-  last action) is a field of :class:`~.learner.Answer`;
+  and ``core.protocol.TrialReport``; an answer that carries more is a field of
+  :class:`~.learner.Answer`;
 * every dropped message passes :meth:`~.drops.Drops.drop_malformed` or
   :meth:`~.drops.Drops.drop_out_of_protocol` with the reason: the one place to tell a
   foreign sender; peers' liveliness reaches a machine through its ``on_presence``.

@@ -31,7 +31,7 @@ class WorldPhase(enum.Enum):
     WAITING_FOR_GAME = "waiting_for_game"   # the coordinator's game parameters not checked yet
     IDLE = "idle"                           # no trial commanded, or the last one is over
     STARTING = "starting"                   # a trial is commanded; waiting for every learner
-    STEPPING = "stepping"                   # an observation is out; collecting the learners' actions
+    STEPPING = "stepping"                   # a trial runs (step 0 from its command); collecting the actions
     HALTED = "halted"
 
 

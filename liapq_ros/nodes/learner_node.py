@@ -40,6 +40,8 @@ from .topics import (GAME_TOPIC, HALT_TOPIC, HEARTBEAT_PERIOD_S, HEARTBEAT_QOS, 
                      MONITOR_QOS, PROTOCOL_QOS, STEP_TOPIC, TRIAL_START_TOPIC, robot_topic)
 
 HELLO_PERIOD_S = 0.5
+#: How often a learner looks whether its background checkpoint is written (or failed).
+CHECKPOINT_POLL_S = 0.2
 #: At halt, wait at most this long for the coordinator to acknowledge the final policy.
 FINAL_POLICY_ACK_S = 5.0
 
@@ -64,6 +66,7 @@ class LearnerNode(ProtocolNode):
                                         self.started_at, self.drops, self.log, self.on_learning_over)
         self.robot, self.learner = robot, learner
         self.solved_flag: bool | None = None
+        self.checkpoint_due = False
         self.resumed_from = self.tables.resume(learner) if values["resume"] else None
 
         j = robot
@@ -83,6 +86,7 @@ class LearnerNode(ProtocolNode):
         self.watch_coordinator(values["coordinator_timeout"], lambda: self.protocol.halted)
         self.hello_timer = self.create_timer(HELLO_PERIOD_S, self.send_hello)
         self.create_timer(STATUS_PERIOD_S, self.publish_progress)
+        self.create_timer(CHECKPOINT_POLL_S, self.poll_checkpoint)
         self.create_timer(HEARTBEAT_PERIOD_S, self.publish_heartbeat)
         self.publish_heartbeat()
         self.publish_solved_flag()
@@ -154,7 +158,9 @@ class LearnerNode(ProtocolNode):
         if answer.publish_policy:
             self.publish_policy(reply.trial)
         if answer.save_tables:
-            self.save_tables()
+            self.checkpoint_due = True
+        if self.checkpoint_due:
+            self.checkpoint()
 
     def publish_solved_flag(self) -> None:
         flag = self.learner.start_state_solved
@@ -183,6 +189,24 @@ class LearnerNode(ProtocolNode):
     # ----------------------------------------------------------------------------------
     # Checkpoints, monitoring, shutdown
     # ----------------------------------------------------------------------------------
+    def checkpoint(self) -> None:
+        """
+        Start a periodic checkpoint in the background (``LearnerTables.checkpoint``).
+
+        While the last one is still written, it is due again at the next report; a failed
+        one ends the node as a failed save does (:meth:`poll_checkpoint`).
+        """
+        if self.done:
+            return
+        if self.guard(self.tables.checkpoint, self.learner, self.protocol.current_trial or 0):
+            self.protocol.dirty = False
+            self.checkpoint_due = False
+
+    def poll_checkpoint(self) -> None:
+        """End the node (one line, status 1) if a background checkpoint could not be written."""
+        if not self.done:
+            self.guard(self.tables.poll)
+
     def save_tables(self, final: bool = False) -> None:
         """
         Checkpoint the tables to ``output_dir`` (``final``: the tables learning ended with).
@@ -218,6 +242,7 @@ class LearnerNode(ProtocolNode):
     def on_shutdown(self) -> None:
         # SIGINT/SIGTERM, a lost coordinator (or any other end before the halt): keep what was learned.
         protocol = self.protocol
+        self.tables.wait()          # a background checkpoint (OutputWriteError: status 1)
         if (not protocol.halted and not protocol.deploying and protocol.dirty and self.tables.path is not None
                 and not self.write_failed):
             self.tables.save(self.learner, protocol.current_trial or 0, False)     # OutputWriteError: status 1

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 import re
+import signal
 from pathlib import Path
 
 from ..core.errors import OutputWriteError, ParameterError
@@ -21,6 +23,15 @@ class LearnerTables:
     cannot be written, exit 2) and temporaries a killed writer left are removed. A save is
     atomic (a temporary file, fsync, rename): one that fails (a full disk) raises
     :class:`OutputWriteError` with the temporary removed and the previous checkpoint intact.
+
+    The periodic checkpoints are written in the background (:meth:`checkpoint`): a forked
+    copy of the process holds the tables as they were and writes them, while the node goes
+    on with the lock step. Taking the tables apart into arrays and writing them costs a
+    learner with a few thousand known states a second or more, every
+    ``checkpoint_interval`` trials, and the whole graph waited for it. A failed background
+    write raises its :class:`OutputWriteError` at the next :meth:`poll`, :meth:`save` or
+    :meth:`wait`; :meth:`save` (the final tables, a stop) first waits for it, so that no
+    older snapshot replaces a newer file.
     """
 
     def __init__(self, values: dict, robot: int, instance: int, logger):
@@ -29,6 +40,7 @@ class LearnerTables:
         self.instance = instance
         self.logger = logger
         self.saves = 0
+        self._child: tuple[int, int] | None = None      # a background checkpoint: (pid, read end of its pipe)
         output_dir = values["output_dir"]
         self.path = learner_table_path(output_dir, robot) if output_dir and values["mode"] != "play" else None
         if self.path is not None:
@@ -81,14 +93,85 @@ class LearnerTables:
         return meta
 
     def save(self, learner, trial: int, halted: bool) -> bool:
-        """Checkpoint ``learner`` (``halted``: the tables learning ended with); False without output_dir."""
+        """Checkpoint ``learner`` now (``halted``: the tables learning ended with); False without output_dir."""
         if self.path is None:
             return False
-        meta = {"game": game_signature(self.values), "robot": self.robot, "instance": self.instance,
-                "trial": trial, "halted": halted}
-        save_learner(learner, self.path, meta)      # OutputWriteError: the old checkpoint stays
+        self.wait()                                 # a background checkpoint first (it is older)
+        self._write(learner, trial, halted)         # OutputWriteError: the old checkpoint stays
         self.saves += 1
         return True
+
+    def _write(self, learner, trial: int, halted: bool) -> None:
+        meta = {"game": game_signature(self.values), "robot": self.robot, "instance": self.instance,
+                "trial": trial, "halted": halted}
+        save_learner(learner, self.path, meta)
+
+    def checkpoint(self, learner, trial: int) -> bool:
+        """
+        Checkpoint ``learner`` in the background; False without output_dir or while the last one is written.
+
+        The forked child writes the file and leaves at once (``os._exit``: no ROS, no clean-up
+        of the parent's), and dies with the node: a checkpoint of a killed node's tables must
+        not replace one its successor writes.
+        """
+        if self.path is None or (self._child is not None and not self._reap(block=False)):
+            return False
+        read_end, write_end = os.pipe()
+        pid = os.fork()
+        if pid == 0:                                            # the child
+            code = 0
+            try:
+                os.close(read_end)
+                for sig in (signal.SIGINT, signal.SIGTERM):     # the node's stop is not the checkpoint's
+                    signal.signal(sig, signal.SIG_IGN)
+                _die_with_parent()
+                self._write(learner, trial, False)
+            except OutputWriteError as exc:
+                os.write(write_end, json.dumps([str(exc.path), exc.errno, exc.strerror]).encode())
+                code = 1
+            except BaseException as exc:  # noqa: BLE001 - said by the parent, then the child leaves
+                os.write(write_end, json.dumps([str(self.path), None, repr(exc)]).encode())
+                code = 1
+            os._exit(code)
+        os.close(write_end)
+        self._child = (pid, read_end)
+        self.saves += 1
+        return True
+
+    def poll(self) -> None:
+        """Raise the :class:`OutputWriteError` of a background checkpoint that failed (once it is over)."""
+        if self._child is not None:
+            self._reap(block=False)
+
+    def wait(self) -> None:
+        """Wait for a background checkpoint; raise its :class:`OutputWriteError` if it failed."""
+        if self._child is not None:
+            self._reap(block=True)
+
+    def _reap(self, block: bool) -> bool:
+        """Tell whether the background checkpoint is over (raising its failure); False while it writes."""
+        pid, read_end = self._child
+        done, status = os.waitpid(pid, 0 if block else os.WNOHANG)
+        if done == 0:
+            return False
+        self._child = None
+        with os.fdopen(read_end, "rb") as pipe:
+            said = pipe.read()
+        if os.waitstatus_to_exitcode(status) != 0:
+            path, code, text = json.loads(said) if said else (str(self.path), None, f"status {status}")
+            raise OutputWriteError(path, OSError(code, text) if code is not None else OSError(text))
+        return True
+
+
+def _die_with_parent() -> None:
+    """Ask Linux to kill this process when its parent dies (``PR_SET_PDEATHSIG``); elsewhere nothing."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)                   # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
 
 
 def check_namespace(robot_index: int, namespace: str) -> None:
