@@ -40,11 +40,16 @@ class Graph:
     The three machines wired by a FIFO of messages, as the topics would carry them.
 
     A trial command reaches the learners before the world (their first actions then come
-    before the world has the command), or the world first (``world_first``).
+    before the world has the command), or the world first (``world_first``). With
+    ``lose_first_actions`` robot 0's first action of every that many trials is lost once
+    (as before its subscriber matched): the run stalls until the world's timer says step 0
+    (now for the first time) and the learner answers it with its cached reply.
     """
 
-    def __init__(self, world_first: bool = False, **extra):
+    def __init__(self, world_first: bool = False, lose_first_actions: int = 0, **extra):
         self.world_first = world_first
+        self.lose_first_actions = lose_first_actions
+        self.lost: set[int] = set()
         self.world_values = values_of(WORLD, **extra)
         coordinator_only = ("max_trials", "evaluation_interval", "verification_trials", "deployment_episodes")
         learner_extra = {k: v for k, v in extra.items() if k not in coordinator_only}
@@ -98,6 +103,11 @@ class Graph:
         if answer is None:
             return
         if isinstance(answer.reply, ActionReply):
+            reply = answer.reply
+            if (self.lose_first_actions and j == 0 and reply.step == 0 and reply.trial % self.lose_first_actions == 0
+                    and reply.trial not in self.lost):
+                self.lost.add(reply.trial)
+                return
             self.queue.append(("action", j, answer.reply))
         else:
             self.queue.append(("report", j, answer.reply))
@@ -107,7 +117,12 @@ class Graph:
     def run(self, limit: int = 10_000_000) -> None:
         for _ in range(limit):
             if not self.queue:
-                return
+                if self.coordinator.done:
+                    return
+                self.now += 2 * RESEND_AFTER_S      # stalled: the world's timer
+                self.observation(self.world.on_timer(True, True, self.now))
+                if not self.queue:
+                    raise AssertionError("the run stalled")
             kind, *body = self.queue.popleft()
             if kind == "trial_start":
                 command = body[0]
@@ -158,14 +173,18 @@ PAPER_RULE = {"labeling": "paper", "verification_trials": 0, "deployment_episode
                                    {"algorithm": "iapq", "max_trials": 120},
                                    {"algorithm": "liapq", **PAPER_RULE},
                                    {"algorithm": "liapq", "evaluation_interval": 50, **PAPER_RULE},
-                                   {"algorithm": "liapq", "world_first": True}])
+                                   {"algorithm": "liapq", "world_first": True},
+                                   {"algorithm": "liapq", "lose_first_actions": 7}])
 def test_the_machines_driven_together_give_the_engines_run(extra):
     graph = Graph(**extra)
     graph.start()
     graph.run()
-    # Every observation sent is a step of the game (or a solved stop): no step 0, no repeat.
-    assert graph.world.resent == 0 and graph.world.steps_published == graph.observations > 0
-    assert graph.step_0s == 0
+    # Every observation sent is a step of the game (or a solved stop), or step 0 said again
+    # because a first action was lost; the learners answer it from their cache.
+    lost = len(graph.lost)
+    assert graph.world.resent == graph.step_0s == lost and (lost > 5) == bool(graph.lose_first_actions)
+    assert graph.world.steps_published == graph.observations - lost > 0
+    assert graph.learners[0].resent == graph.learners[1].resent == lost
     assert graph.coordinator.phase is CoordinatorPhase.DONE and graph.world.phase is WorldPhase.HALTED
     assert all(learner.phase is LearnerPhase.HALTED for learner in graph.learners)
     configs = tuple(learner_config_from_parameters(graph.learner_values, j) for j in range(graph.game.num_robots))
