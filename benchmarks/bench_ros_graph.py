@@ -22,6 +22,10 @@ is the baseline: a loaded machine drifts); ``--single`` adds the SingleThreadedE
 reference. Printed as ratios; the targets (issue 15): graph / bare >= 0.8 in rounds, and
 the time to halt within 1.5 x its rounds / the bare loop's rounds per second.
 
+On a machine others load, wall-clock rates say more about the load than about the graph;
+the CPU time the processes used per round (user + system of every process of the run,
+start-up and teardown included) depends much less on it and is printed beside them.
+
     python benchmarks/bench_ros_graph.py [--trials 1500] [--algorithm iapq] [--baseline-seconds 10]
                                          [--to-halt] [--single] [--json]
 
@@ -34,6 +38,7 @@ import argparse
 import json
 import os
 import random
+import resource
 import subprocess
 import sys
 import tempfile
@@ -55,6 +60,23 @@ def node_counters(stderr: str, node: str) -> dict:
     raise RuntimeError(f"no counters line of {node} in the launch output:\n{stderr[-3000:]}")
 
 
+def children_cpu_s() -> float:
+    """Return the CPU seconds (user + system) of every finished child process so far (and theirs)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def measure_bare(kind: str, seconds: float, domain_id: int) -> dict:
+    """Measure the bare lock-step loop; its rounds/s and the CPU its processes used per round."""
+    cpu = children_cpu_s()
+    result = measure_lockstep(kind, duration_s=seconds, n_learners=2, domain_id=domain_id, payload_len=16,
+                              action_len=5)
+    cpu = children_cpu_s() - cpu
+    # Every round of the process's life: those measured and those of the warm-up and the ends.
+    rounds = result["rounds"] * (1 + 0.5 / seconds)
+    return {"rounds_per_s": result["rounds_per_s"], "cpu_us_per_round": 1e6 * cpu / rounds}
+
+
 def measure_graph(domain_id: int, *settings: str) -> dict:
     """Run ``liapq launch`` on the paper scenario with ``settings`` (``name=value``); its rates and rounds."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
@@ -64,7 +86,9 @@ def measure_graph(domain_id: int, *settings: str) -> dict:
                "--params-file", str(REPO / "config" / "paper_p099.yaml"), "--set", "deployment_episodes=0"]
         for setting in settings:
             cmd += ["--set", setting]
+        cpu = children_cpu_s()
         done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=3600)
+        cpu = children_cpu_s() - cpu
         if done.returncode != 0:
             raise RuntimeError(f"liapq launch failed ({done.returncode}):\n{done.stderr[-3000:]}")
         summary = json.loads(done.stdout.strip().splitlines()[-1])
@@ -73,7 +97,7 @@ def measure_graph(domain_id: int, *settings: str) -> dict:
     return {"settings": list(settings), "halt_reason": summary["halt_reason"], "iterations": summary["iterations"],
             "trials": world["trial"], "observations": world["steps_published"], "resent": world["resent"],
             "rounds": rounds, "wall_s": summary["wall_s"], "steps_per_s": summary["iterations"] / summary["wall_s"],
-            "rounds_per_s": rounds / summary["wall_s"]}
+            "rounds_per_s": rounds / summary["wall_s"], "cpu_us_per_round": 1e6 * cpu / rounds}
 
 
 def main(argv=None) -> int:
@@ -88,9 +112,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     domain = random.SystemRandom().randint(1, 200)
 
-    def bare(kind: str = "events") -> float:
-        return measure_lockstep(kind, duration_s=args.baseline_seconds, n_learners=2, domain_id=domain,
-                                payload_len=16, action_len=5)["rounds_per_s"]
+    def bare(kind: str = "events") -> dict:
+        return measure_bare(kind, args.baseline_seconds, domain)
 
     results: dict = {"bare_before": bare()}
     if args.single:
@@ -99,17 +122,20 @@ def main(argv=None) -> int:
     if args.to_halt:
         results["to_halt"] = measure_graph(domain)
     results["bare_after"] = bare()
-    base = results["bare"] = (results["bare_before"] + results["bare_after"]) / 2
+    before, after = results["bare_before"], results["bare_after"]
+    base = results["bare"] = (before["rounds_per_s"] + after["rounds_per_s"]) / 2
+    base_cpu = results["bare_cpu_us_per_round"] = (before["cpu_us_per_round"] + after["cpu_us_per_round"]) / 2
 
-    print(f"bare lock-step loop, EventsExecutor: {results['bare_before']:.0f} rounds/s before the graph, "
-          f"{results['bare_after']:.0f} after; mean {base:.0f}")
+    print(f"bare lock-step loop, EventsExecutor: {before['rounds_per_s']:.0f} rounds/s before the graph, "
+          f"{after['rounds_per_s']:.0f} after; mean {base:.0f}; CPU {base_cpu:.0f} us per round")
     if args.single:
-        print(f"bare lock-step loop, SingleThreadedExecutor: {results['bare_single']:.0f} rounds/s")
+        print(f"bare lock-step loop, SingleThreadedExecutor: {results['bare_single']['rounds_per_s']:.0f} rounds/s")
     print(f"graph, {args.algorithm}, paper p=0.99, {steady['trials']} trials: {steady['steps_per_s']:.0f} steps/s, "
           f"{steady['rounds_per_s']:.0f} rounds/s ({steady['iterations']} steps, {steady['rounds']} rounds in "
-          f"{steady['wall_s']:.1f} s, {steady['resent']} resent)")
+          f"{steady['wall_s']:.1f} s, {steady['resent']} resent); CPU {steady['cpu_us_per_round']:.0f} us per round")
     print(f"{'ratio graph rounds/s / bare rounds/s:':52s} {steady['rounds_per_s'] / base:.2f}   (target >= 0.8)")
     print(f"{'ratio graph steps/s / bare rounds/s:':52s} {steady['steps_per_s'] / base:.2f}")
+    print(f"{'ratio bare CPU per round / graph CPU per round:':52s} {base_cpu / steady['cpu_us_per_round']:.2f}")
     if args.to_halt:
         halt = results["to_halt"]
         ideal = halt["rounds"] / base
@@ -119,6 +145,8 @@ def main(argv=None) -> int:
         print(f"{'its rounds / bare rounds/s:':52s} {ideal:.1f} s")
         print(f"{'ratio time to halt / (its rounds / bare rounds/s):':52s} {halt['wall_s'] / ideal:.2f}   "
               "(target <= 1.5)")
+        print(f"{'its CPU per round; bare CPU per round / its:':52s} {halt['cpu_us_per_round']:.0f} us; "
+              f"{base_cpu / halt['cpu_us_per_round']:.2f}")
     if args.json:
         print(json.dumps(results))
     return 0
