@@ -29,6 +29,7 @@ import json
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.duration import Duration
 from std_msgs.msg import Float64MultiArray, Int64MultiArray, String
 
 from ..core.errors import OutputWriteError, ParameterError
@@ -48,6 +49,8 @@ from .topics import (COORDINATOR_HEARTBEAT_TOPIC, COORDINATOR_STATUS_TOPIC, GAME
                      HEARTBEAT_PERIOD_S, HEARTBEAT_QOS, LATCHED_QOS, LATCHED_SUB_QOS, MONITOR_QOS, PROTOCOL_QOS,
                      TRIAL_OUTCOME_TOPIC, TRIAL_START_TOPIC, WORLD_HEARTBEAT_TOPIC, robot_topic)
 
+#: At the end, wait at most this long for every node to acknowledge the halt.
+HALT_ACK_S = 5.0
 #: How often the coordinator looks for trial 1's moment, a finished halt, the wall time.
 TICK_PERIOD_S = 0.1
 
@@ -149,6 +152,11 @@ class CoordinatorNode(ProtocolNode):
             self.get_logger().info("summary " + json.dumps(finish.summary.to_json_dict()))
             if finish.summary.halt_reason == HALT_PEER_LOST:
                 self.exit_code = EXIT_PEER_LOST
+        # The halt is latched, but only while this node lives: stay until every reader has it
+        # (reliable, acknowledged), or a world that missed its first sending waits for a halt
+        # that left with the coordinator.
+        if self.halt_sent:
+            self.halt_pub.wait_for_all_acked(Duration(seconds=HALT_ACK_S))
         self.done = True
 
     # ----------------------------------------------------------------------------------
