@@ -18,6 +18,7 @@ import json
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.duration import Duration
 from std_msgs.msg import Float64MultiArray, Int64MultiArray, String
 from visualization_msgs.msg import MarkerArray
 
@@ -36,6 +37,8 @@ from .topics import (GAME_TOPIC, HALT_TOPIC, HEARTBEAT_PERIOD_S, HEARTBEAT_QOS, 
                      WORLD_HEARTBEAT_TOPIC, WORLD_STATUS_TOPIC, robot_topic)
 
 MARKER_PERIOD_S = 0.2
+#: At the halt, wait at most this long for the coordinator to acknowledge the trial outcomes.
+OUTCOME_ACK_S = 5.0
 #: How often the world looks for a commanded trial it can start or an overdue answer.
 TICK_PERIOD_S = 0.1
 
@@ -163,6 +166,9 @@ class WorldNode(ProtocolNode):
         halt = self.decoded(parse_halt, msg.data)
         if halt is not None and self.protocol.on_halt(*halt) and not self.done:
             self.publish_world_status()
+            # The coordinator counts the deployment episodes from their outcomes: stay until they
+            # are acknowledged (a lost one is repaired only while this node lives).
+            self.outcome_pub.wait_for_all_acked(Duration(seconds=OUTCOME_ACK_S))
             self.done = True
 
     # ----------------------------------------------------------------------------------
