@@ -215,7 +215,8 @@ def test_fast_evaluator_agrees_with_the_referee(algorithm, p):
     learners = tuple(LearnerConfig(j, algorithm=algorithm, seed=3) for j in range(2))
     evaluators = [FastPolicyEvaluator(game), FastPolicyEvaluator(game, use_sparse=False)]
     for fast, trials in zip(evaluators * 2, (5, 40, 400, 120)):
-        engine = Engine(RunConfig(game, learners, world_seed=3, budget=Budget(max_trials=trials)))
+        engine = Engine(RunConfig(game, learners, world_seed=3, budget=Budget(max_trials=trials),
+                                  deployment_episodes=0))           # the evaluators are what is tested
         engine.run(compute_optimum=False)
         a = fast.evaluate(engine.learners, engine.referee)
         b = engine.referee.evaluate(engine.policy_tables())
