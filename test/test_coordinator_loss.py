@@ -34,14 +34,20 @@ TIMEOUT_S = 5.0
 LONG_RUN = [*TINY_GAME, "epsilon=0.02", "checkpoint_interval=0", "deployment_episodes=10"]
 
 
-def test_the_world_and_the_learners_notice_a_killed_coordinator_then_save_and_exit_3(
-        tmp_path, isolated, make_graph, make_monitor):
-    graph = make_graph([*LONG_RUN, f"coordinator_timeout={TIMEOUT_S}"], env=isolated)
+def kill_after_50_trials(make_graph, make_monitor, env, setting: str, victim: str):
+    """Start the long run's graph with ``setting``, SIGKILL ``victim`` after 50 trials: (graph, monitor, when)."""
+    graph = make_graph([*LONG_RUN, setting], env=env)
     monitor = make_monitor()
     time.sleep(1.0)
     graph.start_all()
     monitor.wait_for(lambda: trials_done(monitor) >= 50, 60, "50 trials")
-    killed = graph.signal("coordinator", signal.SIGKILL)
+    return graph, monitor, graph.signal(victim, signal.SIGKILL)
+
+
+def test_the_world_and_the_learners_notice_a_killed_coordinator_then_save_and_exit_3(
+        tmp_path, isolated, make_graph, make_monitor):
+    graph, monitor, killed = kill_after_50_trials(make_graph, make_monitor, isolated,
+                                                  f"coordinator_timeout={TIMEOUT_S}", "coordinator")
     noticed = {}
     for topic, says_missing in (("/world/status", lambda v: "coordinator" in v.get("missing", "")),
                                 ("/robot_0/progress", lambda v: v.get("coordinator_missing") == "True"),
@@ -106,12 +112,8 @@ def test_liapq_launch_says_the_coordinator_was_killed(tmp_path, isolated_env):
 
 def test_a_learner_that_never_comes_back_ends_the_run_after_peer_timeout(tmp_path, isolated, make_graph,
                                                                          make_monitor):
-    graph = make_graph([*LONG_RUN, f"peer_timeout={TIMEOUT_S}"], env=isolated)
-    monitor = make_monitor()
-    time.sleep(1.0)
-    graph.start_all()
-    monitor.wait_for(lambda: trials_done(monitor) >= 50, 60, "50 trials")
-    killed = graph.signal("robot_1/learner", signal.SIGKILL)
+    graph, _, killed = kill_after_50_trials(make_graph, make_monitor, isolated, f"peer_timeout={TIMEOUT_S}",
+                                            "robot_1/learner")
     assert graph.wait("coordinator", timeout=TIMEOUT_S + 40) == 3, graph.all_logs()
     ended = time.monotonic() - killed
     codes = {name: graph.wait(name, timeout=15) for name in ("world", "robot_0/learner")}

@@ -177,6 +177,9 @@ class _Logger:
     def info(self, text: str) -> None:
         pass
 
+    def warning(self, text: str) -> None:
+        raise AssertionError(f"unexpected warning: {text}")
+
 
 def _tables(directory: Path):
     from liapq_ros.core.parameters import LEARNER, resolve_node_parameters
@@ -211,3 +214,52 @@ def test_a_background_checkpoint_is_the_tables_when_it_was_taken_and_a_failed_on
         tables.wait()
     tables.wait()                           # said once
     tables.poll()
+
+
+class _HangingTables:
+    """LearnerTables whose forked checkpoint child never finishes (as one stuck on a lock)."""
+
+    @staticmethod
+    def make(directory: Path):
+        tables = _tables(directory)
+        parent = os.getpid()
+        write = tables._write
+
+        def hanging_write(learner, trial, halted):
+            if os.getpid() != parent:           # the forked child: start a temporary, then hang
+                (tables.path.parent / f".{tables.path.name}.hung.tmp").write_bytes(b"half")
+                time.sleep(3600)
+            write(learner, trial, halted)
+
+        tables._write = hanging_write
+        tables.checkpoint_timeout = 1.0
+        return tables
+
+
+def test_a_hung_background_checkpoint_is_killed_and_the_tables_are_written_after_all(tmp_path):
+    _, learner = _trained(tmp_path / "reference")
+    tables = _HangingTables.make(tmp_path / "run")
+    warnings = []
+    tables.logger.warning = warnings.append
+    assert tables.save(learner, 3, False)                     # an older checkpoint on disk
+    assert tables.checkpoint(learner, 5)
+    pid = tables._child[0]
+    assert not tables.checkpoint(learner, 6)                  # still "writing"
+    begin = time.monotonic()
+    assert tables.wait() is False                             # killed after the timeout: the caller must write
+    assert 0.5 < time.monotonic() - begin < 5.0
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)                           # reaped, not left as a zombie
+    assert len(warnings) == 1 and "killed" in warnings[0] and "robot_0_tables.npz" in warnings[0]
+    assert not list(tables.path.parent.glob("*.tmp"))          # its temporary removed
+    assert load_checkpoint(tables.path)[1]["node"]["trial"] == 3   # the file on disk unchanged
+    assert tables.wait() is True                              # nothing pending any more
+    # A hung one found by the non-blocking look is killed too, and the next checkpoint may start.
+    assert tables.checkpoint(learner, 7)
+    time.sleep(1.2)
+    tables.poll()
+    assert tables._child is None and len(warnings) == 2
+    # The final save (after a hung one) writes the tables itself.
+    assert tables.checkpoint(learner, 8)
+    assert tables.save(learner, 9, True)
+    assert load_checkpoint(tables.path)[1]["node"]["trial"] == 9 and len(warnings) == 3

@@ -128,6 +128,11 @@ def coordination_section(groups: dict, plan, figures_dir_name: str = "figures") 
         add("")
         add(f"V*(s0) = {_f(v_star, 5)}, {_f(any_run.expected_steps_star, 2)} expected steps (`liapq optimum "
             f"--params-file config/{name}.yaml`); seeds {seeds[0]}–{seeds[-1]}.")
+        if game.num_robots > 2 and plan.coordination_settings_large:
+            add("")
+            add(f"Cut for compute: on this scenario only {', '.join(plan.coordination_settings_large)} ran, on "
+                f"{len(seeds)} seeds (with three robots a run at ε = 0.01 takes about 25 CPU-minutes); "
+                "the other settings, more seeds and the comparison with IAPQ are not in this reproduction.")
         add("")
         add(TABLE_HEAD[0])
         add(TABLE_HEAD[1])

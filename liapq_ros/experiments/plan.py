@@ -58,6 +58,8 @@ class Plan:
     coordination_scenarios: tuple[str, ...] = ()      # config/<name>.yaml games of the coordination study
     coordination_seeds: tuple[int, ...] = ()
     coordination_seeds_large: tuple[int, ...] = ()    # seeds of the three-robot scenario
+    # the settings run on the three-robot scenario (empty: all of them); see make_plan
+    coordination_settings_large: tuple[str, ...] = ()
     coordination_iapq_trials: int = 30_000
     coordination_max_trials: int = 1_000_000          # LIAPQ's safety caps
     coordination_max_iterations: int = 3_000_000
@@ -106,8 +108,11 @@ def make_plan(quick: bool, figure: str, seeds: int) -> Plan:
         scale_max_iterations_3=150_000, scale_max_wall_time=900.0, checkpoints_per_decade=12,
         sweep_liapq_max_iterations=1_000_000,
         coordination_scenarios=CONFIG_SCENARIOS, coordination_seeds=tuple(range(1, max(1, seeds) + 1)),
-        coordination_seeds_large=(1, 2, 3), coordination_variants=tuple(v.name for v in variant_games()),
-        paper_rule_seeds=tuple(range(1, max(1, seeds) + 1)))
+        # Cut for compute (2 cores, one session): with three robots an eps = 0.01 run takes ~25
+        # CPU-minutes, IAPQ's and IQL's budgets ~5 each; the paper scenario's runs with the
+        # paper's rule (the "before" of the default rule) take 3 seeds.
+        coordination_seeds_large=(1, 2, 3), coordination_settings_large=("liapq-eps0.1",),
+        coordination_variants=tuple(v.name for v in variant_games()), paper_rule_seeds=(1, 2, 3))
 
 
 def paper_spec(group: str, setting: str, algorithm: str, p: float, plan: Plan, **kwargs) -> RunSpec:
@@ -212,6 +217,8 @@ def coordination_runs(plan: Plan) -> list[RunSpec]:
         for eps in EPSILONS:
             for rule in ("default", "paper"):
                 runs.append((f"{liapq_name(eps)}{rule_name(rule)}", "liapq", dict(epsilon=eps, **RULES[rule], **caps)))
+        if game.num_robots > 2 and plan.coordination_settings_large:
+            runs = [run for run in runs if run[0] in plan.coordination_settings_large]
         for label, algorithm, extra in runs:
             spec = coordination_spec("coordination", f"{name}/{label}", algorithm, game, **base, **extra)
             picture = label in ("liapq-eps0.1", "liapq-eps0.1-paper")      # seed 1's team is drawn

@@ -134,13 +134,18 @@ def _step_values(run: RunOutcome, grid: np.ndarray, attr: str = "v_pi") -> np.nd
     return np.where(grid <= its[-1] * 1.0000001, out, np.nan)
 
 
+def _iteration_grid(settings: Sequence[SettingStats]) -> np.ndarray:
+    """Return 300 log-spaced iteration counts from the first checkpoint to the longest run."""
+    lo = min(c.iterations for s in settings for r in s.runs for c in r.checkpoints if c.iterations > 0)
+    hi = max(r.iterations for s in settings for r in s.runs)
+    return np.geomspace(max(lo, 1), hi, 300)
+
+
 def value_figure(path: Path, title: str, settings: Sequence[SettingStats], v_star: float) -> None:
     """V^pi(s0) against cumulative iterations (left) and the gap V* - V^pi (right, log)."""
     plt = _pyplot()
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
-    lo = min(c.iterations for s in settings for r in s.runs for c in r.checkpoints if c.iterations > 0)
-    hi = max(r.iterations for s in settings for r in s.runs)
-    grid = np.geomspace(max(lo, 1), hi, 300)
+    grid = _iteration_grid(settings)
     for s in settings:
         color = _color(s.setting)
         values = np.array([_step_values(r, grid) for r in s.runs])
@@ -252,9 +257,7 @@ def init_gain_figure(path: Path, title: str, settings: Sequence[SettingStats], v
     """Draw the quality gap against iterations for APQ, IAPQ, IQL (and LIAPQ halts)."""
     plt = _pyplot()
     fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
-    lo = min(c.iterations for s in settings for r in s.runs for c in r.checkpoints if c.iterations > 0)
-    hi = max(r.iterations for s in settings for r in s.runs)
-    grid = np.geomspace(max(lo, 1), hi, 300)
+    grid = _iteration_grid(settings)
     for s in settings:
         color = _color(s.setting)
         values = np.array([_step_values(r, grid) for r in s.runs])

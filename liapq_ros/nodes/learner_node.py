@@ -242,7 +242,8 @@ class LearnerNode(ProtocolNode):
     def on_shutdown(self) -> None:
         # SIGINT/SIGTERM, a lost coordinator (or any other end before the halt): keep what was learned.
         protocol = self.protocol
-        self.tables.wait()          # a background checkpoint (OutputWriteError: status 1)
+        if not self.tables.wait():  # a background checkpoint (OutputWriteError: status 1) that hung
+            protocol.dirty = True
         if (not protocol.halted and not protocol.deploying and protocol.dirty and self.tables.path is not None
                 and not self.write_failed):
             self.tables.save(self.learner, protocol.current_trial or 0, False)     # OutputWriteError: status 1

@@ -6,6 +6,7 @@ import json
 import os
 import re
 import signal
+import time
 from pathlib import Path
 
 from ..core.errors import OutputWriteError, ParameterError
@@ -32,7 +33,15 @@ class LearnerTables:
     write raises its :class:`OutputWriteError` at the next :meth:`poll`, :meth:`save` or
     :meth:`wait`; :meth:`save` (the final tables, a stop) first waits for it, so that no
     older snapshot replaces a newer file.
+
+    A child forked from a process with DDS threads could, in principle, hang on a lock one
+    of them held at the fork. One that is still writing after :attr:`checkpoint_timeout`
+    seconds is killed (its temporary removed, the file on disk unchanged) and said once;
+    :meth:`wait` then returns False, so that the caller writes the tables itself.
     """
+
+    #: Seconds a background checkpoint may take before it is taken for hung and killed.
+    checkpoint_timeout = 300.0
 
     def __init__(self, values: dict, robot: int, instance: int, logger):
         self.values = values
@@ -40,7 +49,7 @@ class LearnerTables:
         self.instance = instance
         self.logger = logger
         self.saves = 0
-        self._child: tuple[int, int] | None = None      # a background checkpoint: (pid, read end of its pipe)
+        self._child: tuple[int, int, float] | None = None   # a background checkpoint: (pid, pipe, start)
         output_dir = values["output_dir"]
         self.path = learner_table_path(output_dir, robot) if output_dir and values["mode"] != "play" else None
         if self.path is not None:
@@ -134,7 +143,7 @@ class LearnerTables:
                 code = 1
             os._exit(code)
         os.close(write_end)
-        self._child = (pid, read_end)
+        self._child = (pid, read_end, time.monotonic())
         self.saves += 1
         return True
 
@@ -143,17 +152,37 @@ class LearnerTables:
         if self._child is not None:
             self._reap(block=False)
 
-    def wait(self) -> None:
-        """Wait for a background checkpoint; raise its :class:`OutputWriteError` if it failed."""
+    def wait(self) -> bool:
+        """
+        Wait for a background checkpoint; raise its :class:`OutputWriteError` if it failed.
+
+        False: it hung and was killed (:attr:`checkpoint_timeout`), so the file on disk is
+        older than the tables it was given; True otherwise (also when there was none).
+        """
         if self._child is not None:
-            self._reap(block=True)
+            return self._reap(block=True)
+        return True
 
     def _reap(self, block: bool) -> bool:
-        """Tell whether the background checkpoint is over (raising its failure); False while it writes."""
-        pid, read_end = self._child
-        done, status = os.waitpid(pid, 0 if block else os.WNOHANG)
-        if done == 0:
-            return False
+        """
+        Tell whether the background checkpoint is over (raising its failure); False while it writes.
+
+        ``block``: wait until it is over or until :attr:`checkpoint_timeout`; then it is killed
+        and False returned. Without ``block``, one past the timeout is killed too (and True
+        returned: the way is free for the next checkpoint).
+        """
+        pid, read_end, started = self._child
+        deadline = started + self.checkpoint_timeout
+        while True:
+            done, status = os.waitpid(pid, os.WNOHANG)
+            if done != 0:
+                break
+            if time.monotonic() >= deadline:
+                self._kill_hung_child(pid, read_end)
+                return not block
+            if not block:
+                return False
+            time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
         self._child = None
         with os.fdopen(read_end, "rb") as pipe:
             said = pipe.read()
@@ -161,6 +190,16 @@ class LearnerTables:
             path, code, text = json.loads(said) if said else (str(self.path), None, f"status {status}")
             raise OutputWriteError(path, OSError(code, text) if code is not None else OSError(text))
         return True
+
+    def _kill_hung_child(self, pid: int, read_end: int) -> None:
+        self._child = None
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        os.close(read_end)
+        removed = remove_stale_temporaries(self.path)
+        self.logger.warning(f"a background checkpoint of {self.path} was still writing after "
+                            f"{self.checkpoint_timeout:g} s: killed ({len(removed)} temporary file(s) removed, "
+                            "the file on disk unchanged); the tables are written again")
 
 
 def _die_with_parent() -> None:
