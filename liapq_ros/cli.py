@@ -4,7 +4,7 @@ The ``liapq`` command: the in-process engine and the ROS graph from one set of p
     liapq optimum   [--params-file F ...] [--set NAME=VALUE ...] [--json]
     liapq train     [--params-file F ...] [--set NAME=VALUE ...] [--max-trials N] [--out DIR] [--json]
     liapq launch    [--params-file F ...] [--set NAME=VALUE ...] [--out DIR] [--domain-id N] [--json]
-    liapq reproduce [--figure 2|3|all] [--seeds N] [--jobs N] [--out DIR] [--quick]
+    liapq reproduce [--figure 2|3|all] [--seeds N] [--jobs N] [--out DIR] [--quick] [--sweep]
     liapq play      [--params-file F ...] [--set NAME=VALUE ...] --tables DIR [--episodes N] [--seed S]
                     [--out DIR] [--json]
     liapq trace     [--params-file F ...] [--set NAME=VALUE ...] --tables DIR [--state X0,Y0,X1,Y1,...] [--json]
@@ -79,6 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--jobs", type=int, default=0, metavar="N", help="processes (0: one per core)")
     reproduce.add_argument("--out", metavar="DIR", default="docs")
     reproduce.add_argument("--quick", action="store_true", help="fewer seeds and smaller budgets")
+    reproduce.add_argument("--sweep", action="store_true",
+                           help="add the sensitivity sweep of the ambiguous readings (about 45 CPU-minutes more)")
     play = sub.add_parser("play", help="deploy a trained team (saved tables) for episodes from s0")
     _add_parameter_options(play)
     play.add_argument("--tables", required=True, metavar="DIR", help="directory with robot_<j>_tables.npz")

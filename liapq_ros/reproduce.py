@@ -65,6 +65,8 @@ def command_line(args) -> str:
              str(args.jobs), "--out", str(args.out)]
     if args.quick:
         parts.append("--quick")
+    if getattr(args, "sweep", False):
+        parts.append("--sweep")
     return " ".join(shlex.quote(p) for p in parts)
 
 
@@ -626,7 +628,7 @@ def _reproduce(args, stop: StopSignals) -> int:
     from .experiments.report import write_report
 
     start = time.monotonic()
-    plan = make_plan(bool(args.quick), str(args.figure), int(args.seeds))
+    plan = make_plan(bool(args.quick), str(args.figure), int(args.seeds), bool(getattr(args, "sweep", False)))
     specs = build_runs(plan)
     jobs = args.jobs if args.jobs and args.jobs > 0 else (os.cpu_count() or 1)
     jobs = max(1, min(jobs, len(specs)))

@@ -285,3 +285,12 @@ def test_the_cache_keeps_outcomes_of_this_engine_only(tmp_path, monkeypatch):
         assert first.name.startswith(reproduce.spec_digest(spec))
     finally:
         reproduce.engine_version.cache_clear()
+
+
+def test_the_full_plan_has_the_sweep_only_when_asked():
+    without = build_runs(make_plan(False, "all", 10))
+    with_sweep = build_runs(make_plan(False, "all", 10, sweep=True))
+    assert not [s for s in without if s.group == "sweep"]
+    sweep = [s for s in with_sweep if s.group == "sweep"]
+    assert len(sweep) == 54 and {s.seed for s in sweep} == {1, 2, 3}
+    assert [s.key for s in with_sweep if s.group != "sweep"] == [s.key for s in without]

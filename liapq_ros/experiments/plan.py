@@ -76,7 +76,8 @@ class Plan:
         return f"{self.width} × {self.height} grid, no obstacles, {route}"
 
 
-def make_plan(quick: bool, figure: str, seeds: int) -> Plan:
+def make_plan(quick: bool, figure: str, seeds: int, sweep: bool = False) -> Plan:
+    """Return the plan; ``sweep``: the full plan includes the sensitivity sweep (quick always does)."""
     probabilities = tuple(P_FIGURE[f] for f in ("2", "3") if figure in (f, "all"))
     variants = tuple((param, label, value) for param, label, values in SWEEP_FACTORS for value in values)
     if quick:
@@ -100,9 +101,8 @@ def make_plan(quick: bool, figure: str, seeds: int) -> Plan:
         quick=False, probabilities=probabilities, seeds=tuple(range(1, max(1, seeds) + 1)),
         iapq_trials=30_000, liapq_max_trials=1_000_000, liapq_max_iterations=3_000_000,
         apq_seeds=(1, 2, 3), apq_max_iterations=300_000, iql_seeds=(1, 2, 3), iql_trials=30_000,
-        # The sensitivity sweep is cut for compute too (54 runs, ~45 CPU-minutes with the
-        # default rule); the paper-rule sweep of 2026-12-13 is in git history (80b97a0).
-        sweep_seeds=(1, 2, 3), sweep_variants=(), sweep_iapq_trials=10_000,
+        # The sensitivity sweep only with --sweep (54 runs, ~45 CPU-minutes with the default rule).
+        sweep_seeds=(1, 2, 3), sweep_variants=variants if sweep else (), sweep_iapq_trials=10_000,
         sweep_liapq_max_trials=1_000_000, sweep_epsilons_p08=(),
         scale_cases=((4, 4, 2), (6, 6, 2), (8, 8, 2), (12, 12, 2), (16, 16, 2),
                      (4, 4, 3), (6, 6, 3), (8, 8, 3)),

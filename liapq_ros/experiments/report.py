@@ -277,7 +277,8 @@ def write_report(plan: Plan, outcomes: Sequence[RunOutcome], command: str, info:
     add(f"- Figure runs: seeds {_seed_text(plan.seeds)} for every setting (seed k: world seed k, every learner's "
         "seed k, as `liapq train --set seed=k`). APQ: seeds " + _seed_text(plan.apq_seeds) +
         "; independent learners: seeds " + _seed_text(plan.iql_seeds) +
-        ("; sweep: seeds " + _seed_text(plan.sweep_seeds) if plan.sweep_variants else "") + "; scale: seeds " + _seed_text(plan.scale_seeds) +
+        ("; sweep: seeds " + _seed_text(plan.sweep_seeds) if plan.sweep_variants else "") +
+        "; scale: seeds " + _seed_text(plan.scale_seeds) +
         (f" ({_seed_text(plan.scale_seeds_large)} above 8 × 8 and with three robots)" if plan.scale_seeds_large else "")
         + ".")
     reused = ("; " + str(info["reused"]) + " runs reused from the cache (computed by earlier invocations of this "
@@ -318,7 +319,7 @@ def write_report(plan: Plan, outcomes: Sequence[RunOutcome], command: str, info:
         f"iterations, whichever first; independent learners {plan.iql_trials:,} trials"
         + ((f"; sweep: IAPQ {plan.sweep_iapq_trials:,} trials, LIAPQ cap {plan.sweep_liapq_max_trials:,} trials"
             + (f" / {plan.sweep_liapq_max_iterations:,} iterations" if plan.sweep_liapq_max_iterations else ""))
-           if plan.sweep_variants else "; no sensitivity sweep in this reproduction (cut for compute)") +
+           if plan.sweep_variants else "; no sensitivity sweep (`--sweep` adds it)") +
         f"; scale: cap {plan.scale_max_trials:,} trials"
         + (f" / {plan.scale_max_iterations:,} iterations (three robots: {plan.scale_max_iterations_3:,})"
            if plan.scale_max_iterations else "")
