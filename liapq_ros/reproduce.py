@@ -44,7 +44,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Sequence
 
-from .core.tables import atomic_write_text
+from .core.tables import atomic_write, atomic_write_text
 from .experiments.plan import build_runs, estimated_cost, make_plan
 from .experiments.runs import RunOutcome, RunSpec, failed_outcome, run_worker, write_gzip_text
 
@@ -245,8 +245,12 @@ def run_all(specs: Sequence[RunSpec], jobs: int, data_dir: Path, cache_dir: Path
         for spec in specs:
             stop.check()
             cached = _cache_load(cache_dir, spec)
-            if cached is not None and (not cached.csv_path or Path(cached.csv_path).exists()
-                                       or _restore_csv(cached, data_dir)):
+            # A reused run's trial CSV goes to this invocation's data directory (its cached copy),
+            # wherever the run that computed it wrote it.
+            if cached is not None and (not cached.csv_path or _restore_csv(cached, data_dir)
+                                       or Path(cached.csv_path).resolve().is_relative_to(data_dir.resolve())
+                                       and Path(cached.csv_path).exists()):
+                _restore_picture(cached, data_dir)
                 outcomes[spec.key] = cached
                 reused += 1
                 progress.finished(cached, reused=True)
@@ -480,7 +484,26 @@ def _cache_load(cache_dir: Path | None, spec: RunSpec) -> RunOutcome | None:
     if outcome.spec != spec:
         return None
     outcome._cached_csv = csv_bytes  # type: ignore[attr-defined]
+    outcome._cached_picture = payload.get("picture")  # type: ignore[attr-defined]
     return outcome
+
+
+def _restore_picture(outcome: RunOutcome, data_dir: Path) -> None:
+    """Put a reused run's team picture in this invocation's ``figures/teams`` (the cached copy)."""
+    if not outcome.picture_path:
+        return
+    source = Path(outcome.picture_path)
+    data = getattr(outcome, "_cached_picture", None)
+    if data is None and source.is_file():
+        data = source.read_bytes()
+    if data is None:
+        outcome.picture_path = ""       # the report leaves it out
+        return
+    target = data_dir.parent / "figures" / "teams" / source.name
+    if target.resolve() != source.resolve():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(target, lambda handle: handle.write(data))
+    outcome.picture_path = str(target)
 
 
 def _restore_csv(outcome: RunOutcome, data_dir: Path) -> bool:
@@ -501,9 +524,10 @@ def _cache_store(cache_dir: Path | None, outcome: RunOutcome) -> None:
         return
     cache_dir.mkdir(parents=True, exist_ok=True)
     csv_bytes = Path(outcome.csv_path).read_bytes() if outcome.csv_path else None
+    picture = Path(outcome.picture_path).read_bytes() if outcome.picture_path else None
     tmp = _cache_path(cache_dir, outcome.spec).with_suffix(".pkl.tmp")
     with open(tmp, "wb") as handle:
-        pickle.dump({"outcome": outcome, "csv": csv_bytes}, handle)
+        pickle.dump({"outcome": outcome, "csv": csv_bytes, "picture": picture}, handle)
     tmp.replace(_cache_path(cache_dir, outcome.spec))
 
 
