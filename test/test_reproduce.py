@@ -294,3 +294,22 @@ def test_the_full_plan_has_the_sweep_only_when_asked():
     sweep = [s for s in with_sweep if s.group == "sweep"]
     assert len(sweep) == 54 and {s.seed for s in sweep} == {1, 2, 3}
     assert [s.key for s in with_sweep if s.group != "sweep"] == [s.key for s in without]
+
+
+def test_a_reused_run_puts_its_trial_csv_and_team_picture_in_the_new_output(tmp_path):
+    import shutil
+
+    from liapq_ros.reproduce import run_all
+    spec = next(s for s in quick_specs() if s.team_picture)
+    cache = tmp_path / "cache"
+    (first,), reused = run_all([spec], 1, tmp_path / "a" / "data", cache)
+    assert reused == 0 and Path(first.picture_path).is_file() and Path(first.csv_path).is_file()
+    csv_bytes, picture = Path(first.csv_path).read_bytes(), Path(first.picture_path).read_bytes()
+    for name in ("b", "c"):             # c: the first output is gone, only the cache has them
+        (again,), reused = run_all([spec], 1, tmp_path / name / "data", cache)
+        assert reused == 1
+        assert Path(again.csv_path).parent.is_relative_to(tmp_path / name / "data")
+        assert Path(again.csv_path).read_bytes() == csv_bytes
+        assert Path(again.picture_path) == tmp_path / name / "figures" / "teams" / Path(first.picture_path).name
+        assert Path(again.picture_path).read_bytes() == picture
+        shutil.rmtree(tmp_path / "a", ignore_errors=True)
