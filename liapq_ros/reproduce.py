@@ -65,7 +65,7 @@ def command_line(args) -> str:
              str(args.jobs), "--out", str(args.out)]
     if args.quick:
         parts.append("--quick")
-    if getattr(args, "sweep", False):
+    if args.sweep:
         parts.append("--sweep")
     return " ".join(shlex.quote(p) for p in parts)
 
@@ -245,11 +245,9 @@ def run_all(specs: Sequence[RunSpec], jobs: int, data_dir: Path, cache_dir: Path
         for spec in specs:
             stop.check()
             cached = _cache_load(cache_dir, spec)
-            # A reused run's trial CSV goes to this invocation's data directory (its cached copy),
-            # wherever the run that computed it wrote it.
-            if cached is not None and (not cached.csv_path or _restore_csv(cached, data_dir)
-                                       or Path(cached.csv_path).resolve().is_relative_to(data_dir.resolve())
-                                       and Path(cached.csv_path).exists()):
+            # A reused run's trial CSV and team picture go to this invocation's output (their
+            # cached copies), wherever the run that computed them wrote them.
+            if cached is not None and (not cached.csv_path or _restore_csv(cached, data_dir)):
                 _restore_picture(cached, data_dir)
                 outcomes[spec.key] = cached
                 reused += 1
@@ -494,29 +492,27 @@ def _restore_picture(outcome: RunOutcome, data_dir: Path) -> None:
         return
     source = Path(outcome.picture_path)
     data = getattr(outcome, "_cached_picture", None)
-    if data is None and source.is_file():
+    if data is None and source.is_file():     # a cache entry written before pictures were cached
         data = source.read_bytes()
     if data is None:
         outcome.picture_path = ""       # the report leaves it out
         return
-    target = data_dir.parent / "figures" / "teams" / source.name
-    if target.resolve() != source.resolve():
-        target.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(target, lambda handle: handle.write(data))
-    outcome.picture_path = str(target)
+    outcome.picture_path = str(_write_cached(data_dir.parent / "figures" / "teams" / source.name, data))
 
 
 def _restore_csv(outcome: RunOutcome, data_dir: Path) -> bool:
     data = getattr(outcome, "_cached_csv", None)
     if data is None:
         return False
-    path = data_dir / f"{outcome.spec.key}.trials.csv.gz"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    tmp.replace(path)
-    outcome.csv_path = str(path)
+    outcome.csv_path = str(_write_cached(data_dir / f"{outcome.spec.key}.trials.csv.gz", data))
     return True
+
+
+def _write_cached(path: Path, data: bytes) -> Path:
+    """Write a cached file's ``data`` to ``path`` atomically (its directory made); return ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda handle: handle.write(data))
+    return path
 
 
 def _cache_store(cache_dir: Path | None, outcome: RunOutcome) -> None:
@@ -652,7 +648,7 @@ def _reproduce(args, stop: StopSignals) -> int:
     from .experiments.report import write_report
 
     start = time.monotonic()
-    plan = make_plan(bool(args.quick), str(args.figure), int(args.seeds), bool(getattr(args, "sweep", False)))
+    plan = make_plan(bool(args.quick), str(args.figure), int(args.seeds), bool(args.sweep))
     specs = build_runs(plan)
     jobs = args.jobs if args.jobs and args.jobs > 0 else (os.cpu_count() or 1)
     jobs = max(1, min(jobs, len(specs)))
