@@ -55,7 +55,8 @@ RUNS_CSV_FIELDS = (
     "v_star", "v_pi", "expected_steps_star", "expected_steps_pi", "reach_probability_pi", "known_states",
     "solved_states", "table_entries", "table_bytes", "peak_rss_mb", "wall_s", "eval_s", "trials_csv",
     "labeling", "verification_required", "verification_trials", "verification_failures", "verification_steps",
-    "deployment_episodes", "deployment_success", "deployment_mean_steps", "deployment_collisions")
+    "verification_value_check", "deployment_episodes", "deployment_success", "deployment_mean_steps",
+    "deployment_collisions")
 CHECKPOINT_FIELDS = ("key", "trial", "iterations", "v_pi", "expected_steps", "reach_probability",
                      "reachable_states", "known_states", "solved_states")
 
@@ -558,7 +559,7 @@ def runs_csv_text(outcomes: Sequence[RunOutcome], out: Path) -> str:
             " ".join(map(str, o.known_states)), " ".join(map(str, o.solved_states)), o.table_entries,
             o.table_bytes, f"{o.peak_rss_mb:.1f}", f"{o.wall_s:.3f}", f"{o.eval_s:.3f}", rel.replace(os.sep, "/"),
             s.labeling, s.verification_trials, o.verification_trials, o.verification_failures, o.verification_steps,
-            *_deployment_columns(o.deployment)])
+            int(s.verification_value_check), *_deployment_columns(o.deployment)])
     return buffer.getvalue()
 
 

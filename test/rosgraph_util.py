@@ -241,7 +241,11 @@ class Graph:
         return sent
 
     def wait(self, name: str, timeout: float) -> int:
-        return self.procs[name].wait(timeout=timeout)
+        """Return the node's exit code; raise an AssertionError with every node's log if it runs past ``timeout``."""
+        try:
+            return self.procs[name].wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"{name} still running after {timeout} s\n" + self.all_logs()) from None
 
     def log(self, name: str, start: int | None = None) -> str:
         if start is None:

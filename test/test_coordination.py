@@ -175,6 +175,66 @@ def test_the_others_waiting_goes_into_the_histories_and_breaks_the_deadlock():
     assert team[0].greedy_action(s0) == E and team[1].greedy_action(s0) == W
 
 
+def passing_door_team(value_check: bool):
+    """Return a team trained to the halt on the door game (p = 1: all frozen trials alike), value check on or off."""
+    game = door_game()
+    config = RunConfig(game, tuple(LearnerConfig(j, seed=2, verification_value_check=value_check) for j in range(2)),
+                       world_seed=2, budget=Budget(max_trials=20_000), deployment_episodes=0, verification_trials=0)
+    engine = Engine(config)      # the paper's halt: no verification trial yet
+    result = engine.run()
+    assert result.summary.halted and result.summary.reach_probability_pi == 1.0
+    return game, engine.learners
+
+
+def test_the_value_check_keeps_the_labels_of_a_team_that_gets_what_it_claims():
+    game, team = passing_door_team(value_check=True)
+    world = WorldSimulation(game, seed=9, max_trial_steps=500)
+    last, _ = run_trial(world, team, 1, TrialKind.VERIFY)
+    steps = last.step
+    # p = 1 and no collision: this robot's return is -0.04 (1 + 0.9 + ... + 0.9^(steps - 1)), exactly summed
+    expected = 0.0
+    for t in range(steps):
+        expected += 0.9 ** t * -0.04
+    assert [learner.verification_returns for learner in team] == [[pytest.approx(expected, abs=1e-15)]] * 2
+    for trial in range(2, 41):
+        run_trial(world, team, trial, TrialKind.VERIFY)
+    for learner in team:
+        assert learner.start_state_solved and learner.stats.value_check_failures == 0
+        assert len(learner.verification_returns) == 40
+        # what it claims is what the team gets (within eps / 2 = 0.05: the check passes)
+        assert abs(max(learner.utilities(game.start_state)) - expected) < 0.05
+
+
+@pytest.mark.parametrize("value_check", [True, False])
+def test_the_value_check_drops_the_labels_of_a_learner_that_claims_more_than_its_team_gets(value_check):
+    game, team = passing_door_team(value_check)
+    s0 = game.start_state
+    team[0].records[s0].q += 1.0        # the same greedy action; V_0(s0) claims 1 more than the team gets
+    team[0].records[s0].utilities = team[0].records[s0].summary = team[0].records[s0].greedy_successors = None
+    world = WorldSimulation(game, seed=9, max_trial_steps=500)
+    for trial in range(1, 20):          # 19 frozen trials: too few to test
+        run_trial(world, team, trial, TrialKind.VERIFY)
+        assert all(learner.start_state_solved for learner in team)
+    _, reports = run_trial(world, team, 20, TrialKind.VERIFY)
+    assert reports[1].start_state_solved and team[1].stats.value_check_failures == 0
+    if value_check:
+        assert not reports[0].start_state_solved and not team[0].start_state_solved
+        assert team[0].stats.value_check_failures == 1 and team[0].verification_returns == []
+    else:
+        assert reports[0].start_state_solved and team[0].verification_returns == []
+
+
+def test_a_learning_trial_ends_the_run_of_verification_returns():
+    game, team = passing_door_team(value_check=True)
+    world = WorldSimulation(game, seed=9, max_trial_steps=500)
+    for trial in range(1, 4):
+        run_trial(world, team, trial, TrialKind.VERIFY)
+    run_trial(world, team, 4, TrialKind.VERIFY_PLAY)       # deployed: not a sample of the frozen team
+    assert [len(learner.verification_returns) for learner in team] == [3, 3]
+    run_trial(world, team, 5, TrialKind.LEARN)
+    assert [learner.verification_returns for learner in team] == [[], []]
+
+
 def test_a_passing_team_keeps_its_labels_and_changes_nothing_in_a_verification_trial():
     # The door game has p = 1: a frozen team that passed once passes every time. A halted
     # run's team passed its frozen verification trials, so one more must pass and change nothing.

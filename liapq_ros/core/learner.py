@@ -34,6 +34,7 @@ whole runs checks: ``benchmarks/fingerprint_core.py``):
 from __future__ import annotations
 
 import heapq
+import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -68,6 +69,7 @@ class LearnerConfig:
     relaxation_episodes: int = 2000
     seed: int = 0
     labeling: str = "bellman"         # LIAPQ's Converged(s): bellman | paper (LABELINGS)
+    verification_value_check: bool = False  # also test the frozen team's returns against V_j(s0)
 
     def validate(self, num_robots: int) -> None:
         """
@@ -128,6 +130,7 @@ class LearnerStatistics:
     trials: int = 0
     trial_steps: int = 0
     trial_states: list[int] = field(default_factory=list)
+    value_check_failures: int = 0     # verification runs failed by the value check
 
 
 class AdaptivePlayQLearner:
@@ -161,6 +164,11 @@ class AdaptivePlayQLearner:
         self.records: dict[int, StateRecord] = {}
         self.stats = LearnerStatistics()
         self._verification_transitions: list[tuple[int, int, float, int]] = []
+        #: the value check of the verification trials (:meth:`_check_verification_value`):
+        #: this robot's discounted return of each frozen verification trial in a row so far,
+        #: and the states they visited
+        self.verification_returns: list[float] = []
+        self._verification_visited: dict[int, None] = {}
         self._cells = game.num_cells
         self._cell_weight = game.num_cells ** self.robot
         self._robot_weight = NUM_ACTIONS ** self.robot
@@ -346,6 +354,8 @@ class AdaptivePlayQLearner:
         if observation.step == 0:
             stats.trial_steps = 0
             stats.trial_states = [state]
+            if self.verification_returns:             # a learning trial ends the verification run
+                self.verification_returns, self._verification_visited = [], {}
         if observation.joint_action != NO_ACTION:     # observation.has_transition
             self.observe(observation.state, observation.joint_action, observation.rewards[self.robot], state)
             stats.trial_steps += 1
@@ -384,11 +394,43 @@ class AdaptivePlayQLearner:
                 for transition in self._verification_transitions:
                     self.observe(*transition, record_history=not deployed)
                 self.verification_failed(stats.trial_states)
+                self.verification_returns, self._verification_visited = [], {}
+            elif not deployed and self.config.verification_value_check:
+                self._check_verification_value()
             self._verification_transitions = []
             return self.report_trial(observation.trial)
         state = observation.next_state
         action = self.play(state) if deployed else self.greedy_action(state)
         return ActionReply(observation.trial, observation.step, self.robot, action, self.is_solved(state))
+
+    def _check_verification_value(self) -> None:
+        """
+        Apply the value check of ``verification_value_check`` after a frozen verification trial that arrived.
+
+        Labeling claims V_j(s0) within eps of the optimum. The frozen verification trials are
+        Monte Carlo samples of what the team really gets: once :data:`VALUE_CHECK_MIN_TRIALS`
+        of them in a row have arrived, a mean discounted return of this robot more than
+        eps / 2 below V_j(s0), by more than :data:`VALUE_CHECK_Z` standard errors, fails the
+        verification like a trial that did not arrive: the labels of every state those trials
+        visited are dropped (:meth:`verification_failed`), so s0 is no longer solved.
+        """
+        gamma, discounted, factor = self._discount, 0.0, 1.0
+        for transition in self._verification_transitions:
+            discounted += factor * transition[2]
+            factor *= gamma
+        returns = self.verification_returns
+        returns.append(discounted)
+        self._verification_visited.update(dict.fromkeys(self.stats.trial_states))
+        n = len(returns)
+        if n < VALUE_CHECK_MIN_TRIALS:
+            return
+        mean = math.fsum(returns) / n
+        spread = math.sqrt(math.fsum([(g - mean) ** 2 for g in returns]) / (n - 1) / n)
+        claimed = max(self.utilities(self.game.start_state))
+        if mean + VALUE_CHECK_Z * spread < claimed - self.config.epsilon / 2.0:
+            self.stats.value_check_failures += 1
+            self.verification_failed(list(self._verification_visited))
+            self.verification_returns, self._verification_visited = [], {}
 
     def _record_history(self, state: int, joint_action: int) -> None:
         """Deployment's learning: the others' joint action goes into H_j(s) (if s has a record)."""
@@ -1040,6 +1082,11 @@ class ReachableStates:
 #: below this, in at most this many sweeps (``LabeledAdaptivePlayQLearner.verification_failed``).
 RESOLVE_TOLERANCE = 1e-9
 RESOLVE_SWEEPS = 500
+#: The value check of the verification trials (``verification_value_check``) starts after
+#: this many frozen verification trials in a row and fails the run when the mean return is
+#: this many standard errors below V_j(s0) - eps / 2.
+VALUE_CHECK_MIN_TRIALS = 20
+VALUE_CHECK_Z = 2.0
 
 #: Pr_j(Z | s, a_j) of a state without a record: every successor is still new.
 _ALL_NEW = [1.0] * NUM_ACTIONS

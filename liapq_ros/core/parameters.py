@@ -223,7 +223,8 @@ def learner_config_from_parameters(values: Mapping[str, Any], robot_index: int) 
         delta=values["delta"], smoothing=values["smoothing"], learning_rate=values["learning_rate"],
         learning_rate_decay=values["learning_rate_decay"], exploration=values["exploration"],
         memory=values["memory"], sample_size=values["sample_size"], relaxation=values["relaxation"],
-        relaxation_episodes=values["relaxation_episodes"], seed=values["seed"], labeling=values["labeling"])
+        relaxation_episodes=values["relaxation_episodes"], seed=values["seed"], labeling=values["labeling"],
+        verification_value_check=values["verification_value_check"])
 
 
 def budget_from_parameters(values: Mapping[str, Any]) -> Budget:

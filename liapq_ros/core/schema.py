@@ -157,6 +157,9 @@ SCHEMA: tuple[ParameterSpec, ...] = (
     ParameterSpec("labeling", "string", "bellman", "LIAPQ's Converged(s): bellman (the paper's bound test plus "
                   "LRTDP's Bellman-error test and backups on the learner's own experience) or paper (the "
                   "paper's bound test alone)", (LEARNER,), choices=LABELINGS),
+    ParameterSpec("verification_value_check", "bool", False, "LIAPQ: a verification run also fails when this "
+                  "robot's mean discounted return over the frozen verification trials is more than eps/2 (and 2 "
+                  "standard errors) below its V_j(s0), after 20 of them", (LEARNER,)),
     ParameterSpec("mode", "string", "train", "train: learn from scratch (or resume); play: load the tables "
                   "(tables_dir, else output_dir) and deploy the team without learning", (LEARNER, COORDINATOR),
                   choices=MODES),

@@ -22,9 +22,11 @@ from ..core.game import GridGame
 from .runs import RunSpec
 
 CONFIG_SCENARIOS = ("corridor", "door", "pocket", "door_three_robots")
-#: LIAPQ's stopping rules: the default (Bellman-error labeling, verification trials) and the paper's.
+#: LIAPQ's stopping rules: the default (Bellman-error labeling, verification trials), the paper's,
+#: and the default with the learners' value check of the verification trials (opt-in for now).
 RULES = {"default": {"labeling": "bellman", "verification_trials": 200},
-         "paper": {"labeling": "paper", "verification_trials": 0}}
+         "paper": {"labeling": "paper", "verification_trials": 0},
+         "value-check": {"labeling": "bellman", "verification_trials": 200, "verification_value_check": True}}
 
 
 #: What each part of the default rule buys (run on these scenarios at eps = 0.1): the

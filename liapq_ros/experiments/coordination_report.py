@@ -109,6 +109,12 @@ def coordination_section(groups: dict, plan, figures_dir_name: str = "figures") 
         "IAPQ and the independent learners (IQL) run for a trial budget. Why the paper's rule certifies teams that "
         "never arrive, and what each part of the default rule does: [coordination.md](coordination.md).")
     add("")
+    add("`-value-check` is the default rule with the learners' value check of the verification trials "
+        "(`verification_value_check: true`, not the default yet): a learner whose mean discounted return over "
+        "the frozen verification trials in a row falls more than ε/2 (and two standard errors) below its own "
+        "V_j(s0), after 20 of them, fails the verification and drops the labels of the states they visited "
+        "([coordination.md](coordination.md), \"The value check\").")
+    add("")
     add(f"A run is **good** when it halted by its stopping rule, V^π(s0) ≥ V*(s0) − ε, the frozen greedy policy "
         f"reaches the goals with probability ≥ 0.99 and the deployed team (SPEC section 6, "
         f"{plan.deployment_episodes} episodes from s0) succeeds in ≥ 99% of them; IAPQ and IQL have no stopping "
@@ -176,7 +182,7 @@ def coordination_section(groups: dict, plan, figures_dir_name: str = "figures") 
 
 def _setting_order(setting: str) -> tuple:
     label = setting.split("/", 1)[1]
-    return ("liapq" not in label, "paper" in label, "eps0.01" in label, label)
+    return ("liapq" not in label, "paper" in label, "value-check" in label, "eps0.01" in label, label)
 
 
 def _ratio(value) -> str:
@@ -214,11 +220,13 @@ def _variants(groups: dict, plan) -> list[str]:
          "Other corridor lengths and side areas, door positions and grid sizes, pockets, and success probabilities "
          "(`experiments/coordination.py: variant_games`): how many seeds are good, and the median learning "
          "iterations.", "",
-         "| game | V*(s0) | ε = 0.1 good | iterations | ε = 0.01 good | iterations | ε = 0.1, paper's rule good |",
-         "|---|---|---|---|---|---|---|"]
+         "| game | V*(s0) | ε = 0.1 good | iterations | ε = 0.01 good | iterations | ε = 0.1, paper's rule good "
+         "| ε = 0.1 value check good | iterations | ε = 0.01 value check good | iterations |",
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name in plan.coordination_variants:
         cells = []
-        for label in ("liapq-eps0.1", "liapq-eps0.01", "liapq-eps0.1-paper"):
+        for label in ("liapq-eps0.1", "liapq-eps0.01", "liapq-eps0.1-paper", "liapq-eps0.1-value-check",
+                      "liapq-eps0.01-value-check"):
             stats = variants.get(f"{name}/{label}")
             if stats is None:
                 cells.append("n/a")

@@ -217,7 +217,7 @@ def coordination_runs(plan: Plan) -> list[RunSpec]:
         caps = dict(budget) if game.num_robots == 2 else dict(budget, max_iterations=budget["max_iterations"] // 2)
         runs = [("iapq", "iapq", dict(max_trials=trials)), ("iql", "iql", dict(max_trials=trials))]
         for eps in EPSILONS:
-            for rule in ("default", "paper"):
+            for rule in ("default", "paper", "value-check"):
                 runs.append((f"{liapq_name(eps)}{rule_name(rule)}", "liapq", dict(epsilon=eps, **RULES[rule], **caps)))
         if game.num_robots > 2 and plan.coordination_settings_large:
             runs = [run for run in runs if run[0] in plan.coordination_settings_large]
@@ -232,7 +232,8 @@ def coordination_runs(plan: Plan) -> list[RunSpec]:
                 specs.extend(with_seed(spec, s) for s in plan.coordination_seeds)
     variants = {v.name: v.game for v in variant_games()}
     for name in plan.coordination_variants:
-        for eps, rule in ((0.1, "default"), (0.01, "default"), (0.1, "paper")):
+        for eps, rule in ((0.1, "default"), (0.01, "default"), (0.1, "paper"), (0.1, "value-check"),
+                          (0.01, "value-check")):
             spec = coordination_spec("coordination-variants", f"{name}/{liapq_name(eps)}{rule_name(rule)}", "liapq",
                                      variants[name], epsilon=eps, checkpoints_per_decade=0, **RULES[rule], **budget)
             specs.extend(with_seed(spec, s) for s in plan.coordination_seeds)

@@ -84,6 +84,7 @@ class RunSpec:
     first_checkpoint: int = 10
     labeling: str = "bellman"         # LIAPQ's Converged(s): bellman | paper
     verification_trials: int = DEFAULT_VERIFICATION_TRIALS   # 0: the paper's halt
+    verification_value_check: bool = False   # the learners' value check of the verification trials
     deployment_episodes: int = DEFAULT_DEPLOYMENT_EPISODES
     team_picture: bool = False        # draw the learned team (figures/teams/<key>.png beside data/)
 
@@ -98,7 +99,8 @@ class RunSpec:
             robot_index=j, algorithm=core_algorithm, epsilon=self.epsilon, delta=self.delta,
             smoothing=self.smoothing, learning_rate=self.learning_rate,
             learning_rate_decay=self.learning_rate_decay, exploration=self.exploration,
-            memory=self.memory, sample_size=self.sample_size, seed=self.seed, labeling=self.labeling)
+            memory=self.memory, sample_size=self.sample_size, seed=self.seed, labeling=self.labeling,
+            verification_value_check=self.verification_value_check)
             for j in range(num_robots))
 
     def run_config(self) -> RunConfig:
@@ -119,7 +121,11 @@ class RunSpec:
         return (self.width * self.height) ** self.num_robots
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """Return the fields; ``verification_value_check`` only when set (the digests of older runs stay)."""
+        fields = asdict(self)
+        if not fields["verification_value_check"]:
+            del fields["verification_value_check"]
+        return fields
 
 
 @dataclass
