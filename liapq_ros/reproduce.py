@@ -46,7 +46,7 @@ from typing import Sequence
 
 from .core.tables import atomic_write, atomic_write_text
 from .experiments.plan import build_runs, estimated_cost, make_plan
-from .experiments.runs import RunOutcome, RunSpec, failed_outcome, run_worker, write_gzip_text
+from .experiments.runs import RunOutcome, RunSpec, failed_outcome, run_worker, team_optimum, write_gzip_text
 
 RUNS_CSV_FIELDS = (
     "key", "group", "setting", "algorithm", "seed", "width", "height", "robots", "joint_states",
@@ -482,6 +482,12 @@ def _cache_load(cache_dir: Path | None, spec: RunSpec) -> RunOutcome | None:
     outcome, csv_bytes = payload["outcome"], payload["csv"]
     if outcome.spec != spec:
         return None
+    # V* is taken afresh (it is exact and cached per game): until 2026-12-22 the per-process
+    # cache of ``team_optimum`` ignored the walls, and a run could get the V* of another game
+    # of the same size, starts, goals and p (corridor-L5-p0.95-side1 got config/corridor's).
+    optimum = team_optimum(spec.game())
+    outcome.v_star = None if optimum is None else optimum.start_value
+    outcome.expected_steps_star = None if optimum is None else optimum.expected_steps
     outcome._cached_csv = csv_bytes  # type: ignore[attr-defined]
     outcome._cached_picture = payload.get("picture")  # type: ignore[attr-defined]
     return outcome

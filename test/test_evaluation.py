@@ -256,3 +256,20 @@ def _chain_of(game, table):
             nxt[i, w], prob[i, w] = j, p
             reward[i] += p * r
     return index, nxt, prob, reward, index[game.terminal_state]
+
+
+def test_the_cached_team_optimum_of_reproduce_tells_games_apart_by_their_walls():
+    # config/corridor.yaml and the variant corridor-L5-p0.95-side1 differ only in their walls;
+    # a cache key without them gave the variant the corridor's V* (0.023 too high).
+    from liapq_ros.experiments.coordination import config_game, variant_games
+    from liapq_ros.experiments.runs import team_optimum
+
+    corridor = config_game("corridor")
+    variant = {v.name: v.game for v in variant_games()}["corridor-L5-p0.95-side1"]
+    assert (corridor.width, corridor.height, corridor.starts, corridor.success_probability) == \
+        (variant.width, variant.height, variant.starts, variant.success_probability)
+    assert corridor.obstacles != variant.obstacles
+    for game in (corridor, variant, corridor):
+        assert team_optimum(game).start_value == solve_team_optimum(game).start_value
+    assert team_optimum(variant).start_value == pytest.approx(-0.311752, abs=1e-6)
+    assert team_optimum(corridor).start_value == pytest.approx(-0.289025, abs=1e-6)

@@ -203,8 +203,8 @@ OPTIMUM_MODEL_ENTRIES = min(MAX_MODEL_ENTRIES, 10_000_000)
 
 def team_optimum(game: GridGame) -> TeamOptimum | None:
     """V* by exact value iteration (cached per process), None when the model is too large."""
-    key = (game.width, game.height, game.starts, game.goals, game.success_probability, game.step_reward,
-           game.collision_reward, game.discount)
+    key = (game.width, game.height, game.starts, game.goals, tuple(sorted(game.obstacles)),
+           game.success_probability, game.step_reward, game.collision_reward, game.discount)
     if key not in _OPTIMA:
         entries = game.num_joint_states * game.num_joint_actions * 2 ** game.num_robots
         _OPTIMA[key] = solve_team_optimum(game) if entries <= OPTIMUM_MODEL_ENTRIES else None
