@@ -34,12 +34,6 @@ RESUME_EPSILON = 0.02   # for runs killed and restarted on the way: ~3,200 trial
 #: crash, 2 of 40 seeds of this game halt 0.025 below V*(s0) at epsilon 0.02 (max gap at
 #: the default 0.1: 0.0255). A restart that leaves stale solved labels behind gave 0.25.
 VALUE_BOUND = 0.1
-#: A SIGKILLed node is started again no sooner than this after the kill, as
-#: docs/reliability.md ("Restarting a crashed node") tells users: by then its peers have
-#: dropped its DDS participant (lease 5 s, nodes/dds.py). Started sooner, Fast DDS 2.14's
-#: shared-memory transport (which rmw_fastrtps turns on with ROS_AUTOMATIC_DISCOVERY_RANGE
-#: = LOCALHOST) can leave the new process deaf to its peers for good (eProsima/Fast-DDS#5053).
-RESTART_AFTER_KILL_S = 6.0
 
 
 pytestmark = pytest.mark.ros
@@ -102,7 +96,6 @@ def test_a_killed_learner_is_detected_and_resumes_from_its_checkpoint(tmp_path, 
             assert not monitor.halts
             assert peer in _missing(monitor.latest("/coordinator/status"))
             assert monitor.latest("/world/status").get("paused") == "True"
-            time.sleep(max(0.0, killed + RESTART_AFTER_KILL_S - time.monotonic()))
             restarted = time.monotonic()
             graph.start(name)
             monitor.wait_for(lambda: monitor.steps_between(restarted, time.monotonic()), 30,
@@ -180,7 +173,7 @@ def test_a_restarted_world_continues_the_run(tmp_path, isolated, make_graph, mak
                                               for j in (0, 1)]), 10, "the learners' progress")
         result = _kill_and_measure(graph, monitor, "world", "world", ("/coordinator/status",))
         assert result["latency"]["/coordinator/status"] < DETECTION_BOUND_S, result
-        time.sleep(max(1.0, result["killed"] + RESTART_AFTER_KILL_S - time.monotonic()))
+        time.sleep(1.0)
         assert not monitor.halts
         graph.start("world")
         assert graph.wait("coordinator", timeout=180) == 0, graph.all_logs()

@@ -31,7 +31,12 @@ def _duration(ns: int) -> str:
     return f"<sec>{ns // 10**9}</sec><nanosec>{ns % 10**9}</nanosec>"
 
 
-def fastdds_profile(heartbeat_period_ns: int | None = HEARTBEAT_PERIOD_NS) -> str:
+#: Initial peers on the loopback: the discovery ports of this many participant ids are
+#: announced to (Fast DDS's default is 4; a graph and its observers have more processes).
+LOCALHOST_PEER_IDS = 32
+
+
+def fastdds_profile(heartbeat_period_ns: int | None = HEARTBEAT_PERIOD_NS, localhost_udp: bool = False) -> str:
     """
     Return the Fast DDS XML profile of the nodes (``heartbeat_period_ns`` None: Fast DDS's repair timing).
 
@@ -40,7 +45,31 @@ def fastdds_profile(heartbeat_period_ns: int | None = HEARTBEAT_PERIOD_NS) -> st
     happens on a loaded machine) then finds it within 0.5 s, not 3 s; the endpoints of a
     killed process leave the matched counts after 5 s. Every data writer and reader
     repairs losses fast (:data:`HEARTBEAT_PERIOD_NS`, answered without delay).
+
+    The only transport is UDPv4: not Fast DDS's shared memory, which it would otherwise use
+    between the processes of one machine (:func:`default_fastdds_profile` says why).
+    ``localhost_udp``: what ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` does (UDP on
+    127.0.0.1 only, no multicast, the loopback as initial peer) without the shared-memory
+    transport rmw_fastrtps adds to it.
     """
+    limits, peers = "", ""
+    if localhost_udp:
+        limits = f"""
+      <maxInitialPeersRange>{LOCALHOST_PEER_IDS}</maxInitialPeersRange>
+      <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>"""
+        peers = """
+        <metatrafficUnicastLocatorList><locator/></metatrafficUnicastLocatorList>
+        <initialPeersList><locator><udpv4><address>127.0.0.1</address></udpv4></locator></initialPeersList>"""
+    transports = f"""
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>liapq_ros_udp</transport_id>
+      <type>UDPv4</type>{limits}
+    </transport_descriptor>
+  </transport_descriptors>"""
+    only_udp = """
+      <userTransports><transport_id>liapq_ros_udp</transport_id></userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>"""
     repair = ""
     if heartbeat_period_ns is not None:
         repair = f"""
@@ -56,14 +85,14 @@ def fastdds_profile(heartbeat_period_ns: int | None = HEARTBEAT_PERIOD_NS) -> st
     </times>
   </data_reader>"""
     return f"""<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">{transports}
   <participant profile_name="liapq_ros_discovery" is_default_profile="true">
-    <rtps>
+    <rtps>{only_udp}
       <builtin>
         <discovery_config>
           <leaseDuration><sec>5</sec></leaseDuration>
           <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
-        </discovery_config>
+        </discovery_config>{peers}
       </builtin>
     </rtps>
   </participant>{repair}
@@ -71,13 +100,24 @@ def fastdds_profile(heartbeat_period_ns: int | None = HEARTBEAT_PERIOD_NS) -> st
 """
 
 
-#: What :func:`default_fastdds_profile` gives the nodes.
+#: What :func:`default_fastdds_profile` gives the nodes: beyond this machine, and on it.
 FASTDDS_PROFILE = fastdds_profile()
+FASTDDS_LOCALHOST_PROFILE = fastdds_profile(localhost_udp=True)
 
 
 def default_fastdds_profile() -> None:
     """
     Use :data:`FASTDDS_PROFILE` unless the user gave Fast DDS a profile or another RMW.
+
+    Both profiles leave out Fast DDS's shared-memory transport: a process SIGKILLed while it
+    used a peer's shared-memory port could leave that peer, or the process restarted in its
+    place, deaf for good (Fast DDS 2.14, eProsima/Fast-DDS#5053; docs/reliability.md,
+    "Crashes and shared memory"). With ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` (the
+    nodes' default) and no ``ROS_STATIC_PEERS``, rmw_fastrtps would add that transport
+    whatever the profile says, so the nodes take :data:`FASTDDS_LOCALHOST_PROFILE` and the
+    range becomes ``SYSTEM_DEFAULT`` (rmw then leaves the transports to the profile); the
+    profile does what LOCALHOST does, over UDP: 127.0.0.1 only, no multicast, the loopback
+    as initial peer. (LOCALHOST with static peers keeps rmw's transports.)
 
     Fast DDS 2.x reads profiles only from a file named by FASTRTPS_DEFAULT_PROFILES_FILE,
     so the profile is written once to the temporary directory (named by its content).
@@ -89,18 +129,23 @@ def default_fastdds_profile() -> None:
         return
     if os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") not in ("", "rmw_fastrtps_cpp"):
         return
-    digest = hashlib.sha256(FASTDDS_PROFILE.encode()).hexdigest()[:12]
+    localhost = (os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").strip().upper() == "LOCALHOST"
+                 and not os.environ.get("ROS_STATIC_PEERS", "").strip())
+    profile = FASTDDS_LOCALHOST_PROFILE if localhost else FASTDDS_PROFILE
+    digest = hashlib.sha256(profile.encode()).hexdigest()[:12]
     path = os.path.join(tempfile.gettempdir(), f"liapq_ros_fastdds_{digest}.xml")
     if not os.path.isfile(path):
         try:
             fd, tmp = tempfile.mkstemp(prefix=".liapq_ros_fastdds_", suffix=".xml", dir=tempfile.gettempdir())
             with os.fdopen(fd, "w") as handle:
-                handle.write(FASTDDS_PROFILE)
+                handle.write(profile)
             os.chmod(tmp, 0o644)        # other users' nodes read the same file
             os.replace(tmp, path)
         except OSError:
             return      # no profile: Fast DDS defaults
     os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = path
+    if localhost:
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
 
 
 def security_requested() -> str | None:
