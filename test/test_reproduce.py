@@ -313,3 +313,24 @@ def test_a_reused_run_puts_its_trial_csv_and_team_picture_in_the_new_output(tmp_
         assert Path(again.picture_path) == tmp_path / name / "figures" / "teams" / Path(first.picture_path).name
         assert Path(again.picture_path).read_bytes() == picture
         shutil.rmtree(tmp_path / "a", ignore_errors=True)
+
+
+def test_a_reused_run_takes_v_star_afresh(tmp_path):
+    # An older cache could hold the V* of another game of the same size (its key ignored the walls).
+    import pickle
+
+    from liapq_ros import reproduce
+    from liapq_ros.core.evaluation import solve_team_optimum
+    spec = next(s for s in quick_specs() if s.group == "coordination" and s.algorithm == "liapq")
+    cache = tmp_path / "cache"
+    (first,), _ = reproduce.run_all([spec], 1, tmp_path / "a" / "data", cache)
+    exact = solve_team_optimum(spec.game())
+    assert first.v_star == exact.start_value
+    path = reproduce._cache_path(cache, spec)
+    payload = pickle.loads(path.read_bytes())
+    payload["outcome"].v_star, payload["outcome"].expected_steps_star = -9.0, 99.0
+    path.write_bytes(pickle.dumps(payload))
+    (again,), reused = reproduce.run_all([spec], 1, tmp_path / "b" / "data", cache)
+    assert reused == 1
+    assert (again.v_star, again.expected_steps_star) == (exact.start_value, exact.expected_steps)
+    assert again.v_pi == first.v_pi and again.iterations == first.iterations
