@@ -333,6 +333,11 @@ def test_nodes_keep_discovery_on_this_machine_unless_told_otherwise(user_range, 
         assert proc.poll() is None, proc.communicate()
         assert any(multicast_port + 10 <= p < multicast_port + 250 for p in ports), ports
         assert (multicast_port in ports) is multicast, (user_range, multicast_port, sorted(ports))
+        # ... and over UDP only: no Fast DDS shared-memory segment is mapped (docs/reliability.md,
+        # "Crashes and shared memory"); with LOCALHOST rmw_fastrtps would add one.
+        with open(f"/proc/{proc.pid}/maps") as handle:
+            shared = sorted({line.split()[-1] for line in handle if "/dev/shm/fastrtps" in line})
+        assert shared == [], (user_range, shared)
     finally:
         proc.send_signal(2)
         out, err = proc.communicate(timeout=10)

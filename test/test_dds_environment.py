@@ -1,0 +1,62 @@
+"""The DDS environment a node sets up before rclpy.init (``liapq_ros.nodes.dds``): no process, no ROS."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from liapq_ros.nodes import dds
+
+
+@pytest.fixture
+def clean_env(monkeypatch, tmp_path):
+    for name in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION",
+                 "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    import tempfile
+    monkeypatch.setattr(tempfile, "tempdir", None)      # gettempdir() reads TMPDIR again
+    return monkeypatch
+
+
+def _set_up() -> tuple[str, str]:
+    import os
+
+    dds.default_discovery_range()
+    dds.default_fastdds_profile()
+    return os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"], Path(os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"]).read_text()
+
+
+def test_the_default_localhost_range_runs_over_udp_on_the_loopback(clean_env):
+    assert _set_up() == ("SYSTEM_DEFAULT", dds.FASTDDS_LOCALHOST_PROFILE)
+    profile = dds.FASTDDS_LOCALHOST_PROFILE
+    assert "<useBuiltinTransports>false</useBuiltinTransports>" in profile and "<type>UDPv4</type>" in profile
+    assert "<address>127.0.0.1</address></interfaceWhiteList>" in profile
+    assert "SHM" not in profile
+
+
+def test_a_users_localhost_is_kept_in_meaning_and_subnet_or_static_peers_as_they_are(clean_env):
+    clean_env.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "localhost")
+    assert _set_up() == ("SYSTEM_DEFAULT", dds.FASTDDS_LOCALHOST_PROFILE)
+    clean_env.delenv("FASTRTPS_DEFAULT_PROFILES_FILE")
+    clean_env.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    assert _set_up() == ("SUBNET", dds.FASTDDS_PROFILE)
+    assert "<useBuiltinTransports>false</useBuiltinTransports>" in dds.FASTDDS_PROFILE
+    assert "interfaceWhiteList" not in dds.FASTDDS_PROFILE
+    clean_env.delenv("FASTRTPS_DEFAULT_PROFILES_FILE")
+    clean_env.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    clean_env.setenv("ROS_STATIC_PEERS", "10.0.0.2")
+    assert _set_up() == ("LOCALHOST", dds.FASTDDS_PROFILE)
+
+
+def test_a_profile_of_the_users_is_left_alone(clean_env, tmp_path):
+    import os
+
+    mine = tmp_path / "mine.xml"
+    mine.write_text("<profiles/>")
+    clean_env.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(mine))
+    dds.default_discovery_range()
+    dds.default_fastdds_profile()
+    assert os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(mine)
+    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
