@@ -11,9 +11,13 @@ from liapq_ros.nodes import dds
 
 @pytest.fixture
 def clean_env(monkeypatch, tmp_path):
+    # setenv first, so that monkeypatch restores each variable as it was, also one that
+    # default_fastdds_profile sets (delenv of an absent variable records nothing; a profile
+    # file left in os.environ would reach every node the later tests start).
     for name in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE", "RMW_IMPLEMENTATION",
                  "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS"):
-        monkeypatch.delenv(name, raising=False)
+        monkeypatch.setenv(name, "")
+        monkeypatch.delenv(name)
     monkeypatch.setenv("TMPDIR", str(tmp_path))
     import tempfile
     monkeypatch.setattr(tempfile, "tempdir", None)      # gettempdir() reads TMPDIR again
@@ -48,6 +52,13 @@ def test_a_users_localhost_is_kept_in_meaning_and_subnet_or_static_peers_as_they
     clean_env.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     clean_env.setenv("ROS_STATIC_PEERS", "10.0.0.2")
     assert _set_up() == ("LOCALHOST", dds.FASTDDS_PROFILE)
+
+
+def test_the_environment_is_restored_after_these_tests():
+    import os
+
+    assert "liapq_ros_fastdds" not in os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE", "")
+    assert os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "SYSTEM_DEFAULT"
 
 
 def test_a_profile_of_the_users_is_left_alone(clean_env, tmp_path):
