@@ -32,6 +32,21 @@ def pytest_configure(config):
                                        "iptables); deselect with -m 'not multihost'")
     for name in ("linter", "flake8", "pep257"):     # ament_lint's own markers
         config.addinivalue_line("markers", f"{name}: an ament linter")
+    _build_the_matplotlib_font_cache()
+
+
+def _build_the_matplotlib_font_cache() -> None:
+    """
+    Let matplotlib find its fonts now, before any test runs.
+
+    On a machine where matplotlib has no font cache yet (a fresh CI machine), its first
+    import runs ``fc-list`` in a subprocess; inside a test not marked ``ros`` that is
+    refused (below), the picture of ``liapq train`` fails and the cache is never written.
+    """
+    try:
+        import matplotlib.font_manager  # noqa: F401 - imported for its side effect
+    except ImportError:         # a core-only environment without matplotlib
+        pass
 
 
 def pytest_terminal_summary(terminalreporter):
