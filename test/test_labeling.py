@@ -373,3 +373,43 @@ def test_the_backups_are_the_array_formula_bit_for_bit(num_robots):
         learner.backup(state)
         backed_up = learner.records[state].q
         assert backed_up.tobytes() == np.where(np.isnan(expected), q, expected).tobytes()
+
+
+@pytest.mark.parametrize("config_file, trials", [("door.yaml", 1500), ("door_three_robots.yaml", 300)])
+def test_the_maintained_reachable_set_is_a_fresh_search_after_every_trial(config_file, trials):
+    # ReachableStates updates the set from the states that changed (a tree of first-reached
+    # edges: only a removed tree edge takes states out); a search from scratch must find
+    # the same states, the same successors and the same proposal after every trial.
+    from liapq_ros.core.engine import Engine
+    from liapq_ros.core.learner import ReachableStates
+    from liapq_ros.core.scenario import config_directory, scenario_from_files
+
+    engine = Engine(scenario_from_files([config_directory() / config_file]).run)
+    start = engine.config.game.start_state
+    decision, checked, left = engine.referee.first_trial(), 0, 0
+    previous = [set() for _ in engine.learners]
+    while decision.halt_reason is None and checked < trials:
+        decision = engine.referee.decide(engine.run_trial(decision), 0.0)
+        for learner, before in zip(engine.learners, previous):
+            if learner.start_state_solved:
+                continue
+            maintained = learner._reachable
+            proposal = learner.propose_start_state()            # brings the maintained set up to date
+            fresh = ReachableStates(learner)
+            fresh.rebuild()
+            assert proposal == fresh.least_updated()
+            assert maintained.reached == fresh.reached and maintained.expanded == fresh.expanded
+            assert {s: p for s, p in maintained.predecessors.items() if p} == \
+                   {s: p for s, p in fresh.predecessors.items() if p}
+            assert set(maintained.parent) == maintained.reached - {start}
+            for state in maintained.parent:                     # a tree of current edges, rooted at s0
+                path = [state]
+                while path[-1] != start:
+                    via = maintained.parent[path[-1]]
+                    assert path[-1] in maintained.expanded[via] and len(path) < len(fresh.reached)
+                    path.append(via)
+            left += bool(before - maintained.reached)
+            before.clear()
+            before.update(maintained.reached)
+        checked += 1
+    assert checked == trials and left > 10         # states left the set: the removals were exercised

@@ -916,12 +916,17 @@ class ReachableStates:
     only ever added). :meth:`update` applies those changes:
 
     * added edges: search forward from their new targets;
-    * removed edges (and states that became leaves): every state that may have lost its
-      path from s0 is reachable from a removed edge's target through the old edges (the
-      set A). The states outside A keep their old paths. A is taken out, and a state of A
-      comes back if s0 is in it or if some expanded state outside A (its predecessors
-      are kept in ``predecessors``) still has an edge to it, with a forward search from
-      those.
+    * removed edges (and states that became leaves): every reached state keeps the state
+      it was first reached from (``parent``, s0 has none), so the reached states form a
+      tree of edges rooted at s0. Removing an edge that is not a tree edge takes no state's
+      tree path away. Removing the tree edge into t may: the states that may have lost
+      their path from s0 are t's subtree (the set A, over the old edges). The states
+      outside A keep their tree paths. A is taken out, and a state of A comes back if some
+      expanded state outside A (its predecessors are kept in ``predecessors``) still has
+      an edge to it, with a forward search from those that gives every state it reaches
+      its new parent. (Taking out every state reachable from a removed edge's target, as
+      this did before, is also right, but on small games that is most of the set after
+      almost every trial.)
 
     The least-updated expanded state comes from a heap of (updates, state) entries with
     stale entries dropped when they reach the top, so the proposal is the same as the
@@ -933,6 +938,7 @@ class ReachableStates:
         self.expanded: dict[int, tuple[int, ...]] | None = None   # None: search from scratch
         self.reached: set[int] = set()
         self.predecessors: dict[int, set[int]] = {}     # state -> expanded states with an edge to it
+        self.parent: dict[int, int] = {}                # reached state -> the one it was reached from (tree)
         self.heap: list[tuple[int, int]] = []
         self.changed_states: set[int] = set()
         self.solved_id, self.solved_size = 0, 0
@@ -960,10 +966,14 @@ class ReachableStates:
         learner = self.learner
         order, expanded = learner._search_reachable()
         predecessors: dict[int, set[int]] = {}
-        for state, successors in expanded.items():
-            for nxt in successors:
+        parent: dict[int, int] = {}
+        start = learner.game.start_state
+        for state in order:                     # breadth-first: a parent comes before its children
+            for nxt in expanded.get(state, ()):
                 predecessors.setdefault(nxt, set()).add(state)
-        self.expanded, self.reached, self.predecessors = expanded, set(order), predecessors
+                if nxt not in parent and nxt != start:
+                    parent[nxt] = state
+        self.expanded, self.reached, self.predecessors, self.parent = expanded, set(order), predecessors, parent
         self._rebuild_heap()
         self.changed_states.clear()
         self.solved_id, self.solved_size = id(learner.solved), len(learner.solved)
@@ -1009,12 +1019,13 @@ class ReachableStates:
         self.changed_states.clear()
         if not changes:
             return
-        removed: list[int] = []
+        parent = self.parent
+        cut: list[int] = []             # the targets of removed tree edges
         added: list[tuple[int, int]] = []
         for state, old, new in changes:
-            removed.extend(t for t in old if t not in new)
+            cut.extend(t for t in old if t not in new and parent.get(t) == state)
             added.extend((state, t) for t in new if t not in old)
-        lost = self._closure(removed) if removed else set()      # the set A, over the old edges
+        lost = self._subtrees(cut) if cut else set()      # the set A, over the old edges
         predecessors = self.predecessors
         for state, old, new in changes:
             for t in old:
@@ -1030,13 +1041,14 @@ class ReachableStates:
         reached = self.reached
         for state in lost:
             reached.discard(state)
+            del parent[state]
             successors = expanded.pop(state, None)
             if successors is not None:
                 for t in successors:
                     predecessors[t].discard(state)
-        start = learner.game.start_state
-        frontier = [state for state in lost if state == start or predecessors.get(state)]
-        frontier.extend(t for state, t in added if t not in reached and state in expanded)
+        # s0 is never in A (it is the root): every predecessor left is expanded outside A, reached.
+        frontier = [(state, next(iter(sources))) for state in lost if (sources := predecessors.get(state))]
+        frontier.extend((t, state) for state, t in added if t not in reached and state in expanded)
         self._search_from(frontier)
         for state in lost:
             if state not in reached and not predecessors.get(state, True):
@@ -1044,30 +1056,32 @@ class ReachableStates:
         if len(heap) > 4 * len(expanded) + 64:
             self._rebuild_heap()
 
-    def _closure(self, sources: list[int]) -> set[int]:
-        """Return the states reachable from ``sources`` through the current (old) edges."""
-        expanded = self.expanded
-        closure: set[int] = set()
-        stack = list(sources)
+    def _subtrees(self, roots: list[int]) -> set[int]:
+        """Return the states of the tree (``parent``, the current edges) below and at ``roots``."""
+        expanded, parent = self.expanded, self.parent
+        subtrees: set[int] = set()
+        stack = list(roots)
         while stack:
             state = stack.pop()
-            if state not in closure:
-                closure.add(state)
-                stack.extend(expanded.get(state, ()))
-        return closure
+            if state not in subtrees:
+                subtrees.add(state)
+                stack.extend(t for t in expanded.get(state, ()) if parent.get(t) == state)
+        return subtrees
 
-    def _search_from(self, frontier: list[int]) -> None:
-        """Add the states reachable from ``frontier`` that are not reached yet."""
+    def _search_from(self, frontier: list[tuple[int, int]]) -> None:
+        """Add the unreached states reachable from ``frontier`` (pairs: a state, the reached state it comes from)."""
         learner = self.learner
         solved, terminal = learner.solved, learner._terminal
         expanded, reached, predecessors, heap = self.expanded, self.reached, self.predecessors, self.heap
+        parent = self.parent
         updates = self._updates
         stack = frontier
         while stack:
-            state = stack.pop()
+            state, via = stack.pop()
             if state in reached:
                 continue
             reached.add(state)
+            parent[state] = via
             if state in solved or state == terminal:
                 continue
             successors = expanded[state] = learner.tr_successors(state)
@@ -1075,7 +1089,7 @@ class ReachableStates:
             for t in successors:
                 predecessors.setdefault(t, set()).add(state)
                 if t not in reached:
-                    stack.append(t)
+                    stack.append((t, state))
 
 
 #: After a failed verification trial, its states are backed up until their Bellman error is
