@@ -48,18 +48,37 @@ def _steps_label(steps: list[int]) -> str:
     return f"{steps[0]},{steps[1]},...,{steps[-1]}"
 
 
-def team_picture(game: GridGame, path: JointPath, out: str | Path, title: str = "") -> Path:
-    """Draw ``path`` on ``game``'s grid and save it as a PNG at ``out`` (written atomically)."""
+#: Title font size (points), and the mean width of one of its characters in inches (DejaVu
+#: Sans, matplotlib's default, averages about 0.6 em over digits, letters and punctuation).
+TITLE_FONT_SIZE = 8
+TITLE_CHARACTER_IN = 0.6 * TITLE_FONT_SIZE / 72
+
+
+def wrap_title(text: str, width_in: float) -> str:
+    """
+    Return ``text`` with its lines broken at spaces so that each fits ``width_in`` inches.
+
+    A narrow grid (3 cells) gives a figure under 4 inches wide, where one line of a run's
+    title (rule, seed, V^pi, V*, P(reach), deployment) would be cut at both edges.
+    """
+    import textwrap
+
+    columns = max(20, int(0.95 * width_in / TITLE_CHARACTER_IN))
+    return "\n".join(wrapped for line in text.split("\n")
+                     for wrapped in (textwrap.wrap(line, columns, break_long_words=False) or [""]))
+
+
+def draw_team(game: GridGame, path: JointPath, title: str = ""):
+    """Return a matplotlib figure of ``path`` on ``game``'s grid (close it after use)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle, Rectangle
 
-    from .core.tables import atomic_write
-
     cell = 0.9
-    fig, ax = plt.subplots(figsize=(1.0 + cell * game.width, 1.4 + cell * game.height), dpi=110)
+    width_in = 1.0 + cell * game.width
+    fig, ax = plt.subplots(figsize=(width_in, 1.4 + cell * game.height), dpi=110)
     ax.set_xlim(-0.5, game.width - 0.5)
     ax.set_ylim(-0.5, game.height - 0.5)
     ax.set_aspect("equal")
@@ -106,9 +125,19 @@ def team_picture(game: GridGame, path: JointPath, out: str | Path, title: str = 
         status = f"loops from step {path.loop_start} and never arrives (dashed: the loop's cells)"
     else:
         status = f"has not arrived after {len(path.states) - 1} steps"
-    ax.set_title((title + "\n" if title else "") + "the team " + status + "\nnumbers: time steps in a cell",
-                 fontsize=8)
+    text = (title + "\n" if title else "") + "the team " + status + "\nnumbers: time steps in a cell"
+    ax.set_title(wrap_title(text, width_in), fontsize=TITLE_FONT_SIZE)
     fig.tight_layout()
+    return fig
+
+
+def team_picture(game: GridGame, path: JointPath, out: str | Path, title: str = "") -> Path:
+    """Draw ``path`` on ``game``'s grid (:func:`draw_team`) and save it as a PNG at ``out`` (written atomically)."""
+    import matplotlib.pyplot as plt
+
+    from .core.tables import atomic_write
+
+    fig = draw_team(game, path, title)
     try:
         return atomic_write(out, lambda handle: fig.savefig(handle, format="png"))
     finally:
