@@ -47,3 +47,27 @@ def test_a_hang_that_holds_the_gil_is_ended_by_faulthandler_with_status_1():
 def test_a_process_that_exits_by_itself_does_not_wait_for_the_watchdog():
     status, err, seconds = run_child("arm_exit_watchdog(0, 20.0)\nsys.exit(5)\n")
     assert status == 5 and err == "" and seconds < 10
+
+
+def test_only_a_process_that_is_a_node_arms_it():
+    # main() of a node module called from another program must leave that program alone;
+    # the node executables declare their process a node's first.
+    status, err, seconds = run_child(
+        "from liapq_ros.nodes.exit_watchdog import arm_if_node_process, this_process_is_a_node\n"
+        "assert arm_if_node_process(0) is None\n"
+        "this_process_is_a_node()\n"
+        "assert arm_if_node_process(4) is not None\n"
+        "time.sleep(120)\n")
+    assert status == 4 and "still exiting 10 s after the node ended" in err and seconds < 60
+
+
+def test_the_node_executables_declare_their_process_a_node():
+    # run_executable (the console scripts, python -m liapq_ros.nodes) sets the process up as a
+    # node's before anything else; --help returns before ROS starts.
+    status, err, _ = run_child(
+        "from liapq_ros import nodes\n"
+        "from liapq_ros.nodes import exit_watchdog\n"
+        "assert not exit_watchdog._NODE_PROCESS\n"
+        "assert nodes.run_executable('world', ['world', '--help']) == 0\n"
+        "sys.exit(7 if exit_watchdog._NODE_PROCESS else 8)\n")
+    assert status == 7, err

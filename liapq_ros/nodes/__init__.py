@@ -24,9 +24,11 @@ EXECUTABLES = {"world": "world_node", "learner": "learner_node", "coordinator": 
 
 def run_executable(name: str, args: Sequence[str] | None = None) -> int:
     """Run node executable ``name``: quiet signals first, then import the node and run it."""
+    from .exit_watchdog import this_process_is_a_node
     from .signals import install_early_handlers
 
     install_early_handlers()
+    this_process_is_a_node()
     module = importlib.import_module(f"{__name__}.{EXECUTABLES[name]}")
     return module.main(args)
 

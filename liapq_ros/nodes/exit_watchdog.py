@@ -8,6 +8,11 @@ seen to hang once on the 2-core CI machine: a learner restarted after a crash lo
 halt and counters and was still there 30 s later. :func:`arm_exit_watchdog` makes such
 a process print every thread's stack (so the log says where it hung) and end with the
 status it was going to return. No ROS import here.
+
+Only a process that is a node arms it: the node executables (``liapq_ros.nodes``, the
+console scripts and ``python -m liapq_ros.nodes``) call :func:`this_process_is_a_node`
+first; ``main()`` of a node module called from some other program (a notebook, a test)
+returns as before and leaves that program alone.
 """
 
 from __future__ import annotations
@@ -22,6 +27,20 @@ EXIT_WATCHDOG_S = 10.0
 #: If the hang holds the GIL, the Python timer cannot run: faulthandler's own thread ends the
 #: process (status 1) this many seconds after that.
 GIL_HELD_EXTRA_S = 5.0
+
+
+_NODE_PROCESS = False
+
+
+def this_process_is_a_node() -> None:
+    """Declare that this process runs one node and ends with it (the node executables call this)."""
+    global _NODE_PROCESS
+    _NODE_PROCESS = True
+
+
+def arm_if_node_process(status: int) -> threading.Timer | None:
+    """Arm :func:`arm_exit_watchdog` if this process is a node's (:func:`this_process_is_a_node`)."""
+    return arm_exit_watchdog(status) if _NODE_PROCESS else None
 
 
 def arm_exit_watchdog(status: int, seconds: float = EXIT_WATCHDOG_S) -> threading.Timer:

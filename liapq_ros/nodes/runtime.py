@@ -20,7 +20,7 @@ from rclpy.node import Node
 from ..core.errors import ParameterError
 from . import signals
 from .dds import default_discovery_range, default_fastdds_profile, ros_start_error
-from .exit_watchdog import arm_exit_watchdog
+from .exit_watchdog import arm_if_node_process
 from .parameters import built_in_game_note, precheck_parameter_files
 
 #: Exit statuses of every node: 0 at the halt or on a signal, 1 when ROS cannot start or a
@@ -150,7 +150,7 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
             except Exception as exc:  # noqa: BLE001 - report, never hide the exit
                 print(f"error while shutting down: {exc}", file=sys.stderr, flush=True)
                 code = code or EXIT_ERROR
-            arm_exit_watchdog(code)                 # everything is written: ROS clean-up may not hang the exit
+            arm_if_node_process(code)               # everything is written: ROS clean-up may not hang the exit
             node.destroy_node()
         rclpy.try_shutdown()
     return code
