@@ -69,7 +69,7 @@ QUICK_TRIALS = {"paper_apq": 50}
 #: The paper's rule: Definition 1 alone, the halt at Definition 3.
 PAPER_RULE = {"labeling": "paper", "verification_trials": 0}
 #: The default rule (core/learner.py, core/referee.py).
-DEFAULT_RULE = {"labeling": "bellman", "verification_trials": 200}
+DEFAULT_RULE = {"labeling": "bellman", "verification_trials": 1000, "verification_value_check": True}
 
 
 def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int, dict]]:
@@ -97,7 +97,8 @@ def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int, dict]]
 
 def make_engine(game: GridGame, algorithm: str, trials: int, rule: dict, seed: int = 1) -> Engine:
     """Return the engine of one scenario (no deployment episodes: the fingerprint is of learning)."""
-    learners = tuple(LearnerConfig(j, algorithm=algorithm, seed=seed, labeling=rule["labeling"])
+    learners = tuple(LearnerConfig(j, algorithm=algorithm, seed=seed, labeling=rule["labeling"],
+                                   verification_value_check=rule.get("verification_value_check", False))
                      for j in range(game.num_robots))
     return Engine(RunConfig(game, learners, world_seed=seed, budget=Budget(max_trials=trials),
                             verification_trials=rule["verification_trials"], deployment_episodes=0))

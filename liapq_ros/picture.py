@@ -11,6 +11,7 @@ Needs matplotlib (not the core).
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 from .core.diagnostics import JointPath
@@ -61,8 +62,6 @@ def wrap_title(text: str, width_in: float) -> str:
     A narrow grid (3 cells) gives a figure under 4 inches wide, where one line of a run's
     title (rule, seed, V^pi, V*, P(reach), deployment) would be cut at both edges.
     """
-    import textwrap
-
     columns = max(20, int(0.95 * width_in / TITLE_CHARACTER_IN))
     return "\n".join(wrapped for line in text.split("\n")
                      for wrapped in (textwrap.wrap(line, columns, break_long_words=False) or [""]))

@@ -274,7 +274,7 @@ def reports_for(trial, solved, steps=5, robots=2):
                         proposal=-1, proposal_updates=0, solved_states=3, known_states=9) for j in range(robots)]
 
 
-def test_the_referee_verifies_n_times_in_a_row_alternating_and_ending_frozen():
+def test_the_referee_verifies_n_times_in_a_row_first_deployed_then_frozen():
     game = door_game()
     referee = TrialReferee(game, "liapq", Budget(), verification_trials=4)
     decision = referee.decide(reports_for(1, solved=True), 0.0)      # Definition 3 holds: test the team
@@ -283,10 +283,24 @@ def test_the_referee_verifies_n_times_in_a_row_alternating_and_ending_frozen():
         assert decision.halt_reason is None and decision.start_state == game.start_state
         decision = referee.decide(reports_for(trial, solved=True, steps=7), 0.0)
         kinds.append(decision.kind)
-    assert kinds[:4] == [TrialKind.VERIFY_PLAY, TrialKind.VERIFY, TrialKind.VERIFY_PLAY, TrialKind.VERIFY]
+    # The frozen trials come last, together: the deployed ones change the histories, so only
+    # then do all frozen trials test the one greedy policy the halt leaves.
+    assert kinds[:4] == [TrialKind.VERIFY_PLAY, TrialKind.VERIFY_PLAY, TrialKind.VERIFY, TrialKind.VERIFY]
     assert decision.halt_reason == HALT_SOLVED
     assert (referee.verification_trials, referee.verification_failures, referee.verification_steps) == (4, 0, 28)
-    assert [r.kind for r in referee.records] == ["learn", "verify_play", "verify", "verify_play", "verify"]
+    assert [r.kind for r in referee.records] == ["learn", "verify_play", "verify_play", "verify", "verify"]
+
+
+@pytest.mark.parametrize("required, kinds", [(1, "F"), (2, "DF"), (3, "DFF"), (5, "DDFFF")])
+def test_an_odd_number_of_verification_trials_has_one_frozen_trial_more(required, kinds):
+    game = door_game()
+    referee = TrialReferee(game, "liapq", Budget(), verification_trials=required)
+    decision = referee.decide(reports_for(1, solved=True), 0.0)
+    commanded = []
+    for trial in range(2, required + 2):
+        commanded.append("D" if decision.kind == TrialKind.VERIFY_PLAY else "F")
+        decision = referee.decide(reports_for(trial, solved=True), 0.0)
+    assert "".join(commanded) == kinds and decision.halt_reason == HALT_SOLVED
 
 
 def test_a_failed_verification_sends_the_team_back_to_learning_and_the_count_starts_again():
@@ -396,6 +410,29 @@ def test_the_default_rule_leaves_a_pocket_team_that_gets_through(seed):
     assert summary.deployment["success_rate"] >= 0.99
 
 
+def test_every_frozen_trial_of_the_passing_series_tests_the_team_the_halt_leaves():
+    engine = pocket_run(1, deployment_episodes=0, verification_trials=40)
+
+    def histories():
+        return [{s: tuple(r.history.window) for s, r in learner.records.items()} for learner in engine.learners]
+
+    series = []          # (kind, histories after the trial) of the verification trials in a row
+
+    def progress(referee, reports):
+        kind = referee.records[-1].kind
+        if kind == "learn" or referee.verified_in_a_row == 0:
+            series.clear()
+        else:
+            series.append((kind, histories()))
+
+    result = engine.run(progress=progress)
+    assert result.summary.halt_reason == HALT_SOLVED and len(series) == 40
+    assert [kind for kind, _ in series] == ["verify_play"] * 20 + ["verify"] * 20
+    final = histories()
+    assert all(seen == final for kind, seen in series if kind == "verify")
+    assert series[0][1] != final        # the deployed trials did change what the team believes
+
+
 # --------------------------------------------------------------------------------------
 # Table files of format 2
 # --------------------------------------------------------------------------------------
@@ -419,8 +456,8 @@ def test_a_table_file_keeps_the_model_and_the_labels_and_knows_its_game(tmp_path
 
 def test_a_run_config_knows_the_stopping_rule_defaults():
     config = RunConfig(door_game(), tuple(LearnerConfig(j) for j in range(2)))
-    assert config.verification_trials == 200 and config.deployment_episodes == 200
-    assert LearnerConfig(0).labeling == "bellman"
+    assert config.verification_trials == 1000 and config.deployment_episodes == 200
+    assert LearnerConfig(0).labeling == "bellman" and LearnerConfig(0).verification_value_check
     assert math.isclose(door_game().discount, 0.9)
 
 
@@ -436,7 +473,7 @@ def test_train_then_play_and_trace_a_pocket_team(tmp_path, cli):
     status, out, _ = cli(["train", "--params-file", POCKET, "--out", str(out_dir), "--json"])
     assert status == 0
     summary = json.loads(out)
-    assert summary["deployment"]["episodes"] == 200 and summary["verification_trials"] >= 200
+    assert summary["deployment"]["episodes"] == 200 and summary["verification_trials"] >= 1000
     assert (out_dir / "team.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     status, out, _ = cli(["play", "--params-file", POCKET, "--tables", str(out_dir), "--json"])
     assert status == 0

@@ -54,13 +54,6 @@ def test_a_users_localhost_is_kept_in_meaning_and_subnet_or_static_peers_as_they
     assert _set_up() == ("LOCALHOST", dds.FASTDDS_PROFILE)
 
 
-def test_the_environment_is_restored_after_these_tests():
-    import os
-
-    assert "liapq_ros_fastdds" not in os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE", "")
-    assert os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "SYSTEM_DEFAULT"
-
-
 def test_a_profile_of_the_users_is_left_alone(clean_env, tmp_path):
     import os
 
@@ -71,3 +64,10 @@ def test_a_profile_of_the_users_is_left_alone(clean_env, tmp_path):
     dds.default_fastdds_profile()
     assert os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(mine)
     assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+
+
+def test_the_environment_is_restored_after_these_tests():
+    import os
+
+    assert "liapq_ros_fastdds" not in os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE", "")
+    assert os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "SYSTEM_DEFAULT"

@@ -80,7 +80,7 @@ def test_a_coordination_scenario_over_ros_is_the_in_process_run(tmp_path, capsys
     result = liapq("launch", "--params-file", POCKET, "--out", str(ros_out), "--json", timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
     ros = json.loads((ros_out / "summary.json").read_text())
-    assert local["halted"] and local["verification_trials"] >= 200 and local["deployment"]["episodes"] == 200
+    assert local["halted"] and local["verification_trials"] >= 1000 and local["deployment"]["episodes"] == 200
     for key in set(local) - {"wall_s"}:
         assert ros[key] == local[key], key
     assert (ros_out / "trials.csv").read_text() == (local_out / "trials.csv").read_text()

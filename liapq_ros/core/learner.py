@@ -69,7 +69,7 @@ class LearnerConfig:
     relaxation_episodes: int = 2000
     seed: int = 0
     labeling: str = "bellman"         # LIAPQ's Converged(s): bellman | paper (LABELINGS)
-    verification_value_check: bool = False  # also test the frozen team's returns against V_j(s0)
+    verification_value_check: bool = True   # also test the frozen team's returns against V_j(s0)
 
     def validate(self, num_robots: int) -> None:
         """
@@ -924,9 +924,8 @@ class ReachableStates:
       outside A keep their tree paths. A is taken out, and a state of A comes back if some
       expanded state outside A (its predecessors are kept in ``predecessors``) still has
       an edge to it, with a forward search from those that gives every state it reaches
-      its new parent. (Taking out every state reachable from a removed edge's target, as
-      this did before, is also right, but on small games that is most of the set after
-      almost every trial.)
+      its new parent. (Taking out every state reachable from a removed edge's target is
+      also right, but on small games that is most of the set after almost every trial.)
 
     The least-updated expanded state comes from a heap of (updates, state) entries with
     stale entries dropped when they reach the top, so the proposal is the same as the

@@ -3,13 +3,13 @@ The coordinator's logic: the stopping criterion, budgets, the next start state, 
 
 Stopping (SPEC section 4, Definition 3, and what we add): when every learner reports s0
 solved, the paper halts. With ``verification_trials = N > 0`` (the default) the referee
-first tests the team: it runs verification trials from s0, alternately the team as
-deployed (``protocol.TrialKind.VERIFY_PLAY``) and as frozen (``VERIFY``, the greedy joint
-policy the exact evaluation measures), and halts after N of them in a row reached the
-terminal state (the last one frozen). A verification trial that fails makes its learners learn from it and
-drop the labels of the states it visited, so s0 is no longer solved and learning trials
-go on; the count starts again at the next Definition 3. ``verification_trials = 0`` is
-the paper's halt.
+first tests the team: it runs verification trials from s0, first N // 2 with the team as
+deployed (``protocol.TrialKind.VERIFY_PLAY``), then the rest with the team frozen
+(``VERIFY``, the greedy joint policy the exact evaluation measures), and halts after N of
+them in a row reached the terminal state. A verification trial that fails makes its
+learners learn from it and drop the labels of the states it visited, so s0 is no longer
+solved and learning trials go on; the count starts again at the next Definition 3.
+``verification_trials = 0`` is the paper's halt.
 
 Rule for the next trial's start state (SPEC section 4), the same in both modes:
 
@@ -241,9 +241,15 @@ class TrialReferee:
         return TrialDecision(halt, trial + 1, self.next_start, self.commanded_kind)
 
     def next_verification_kind(self) -> TrialKind:
-        """Deployed and frozen in turn, so that the N-th (last) one in a row is frozen."""
-        remaining = self.verification_required - self.verified_in_a_row
-        return TrialKind.VERIFY if remaining % 2 == 1 else TrialKind.VERIFY_PLAY
+        """
+        Return the next verification trial's kind: deployed for the first N // 2 in a row, then frozen.
+
+        The deployed trials change the learners' histories, the frozen ones change nothing,
+        so every frozen trial of a passing series tests the one greedy joint policy the halt
+        leaves (the one the exact evaluation measures and the tables hold).
+        """
+        deployed = self.verification_required // 2
+        return TrialKind.VERIFY_PLAY if self.verified_in_a_row < deployed else TrialKind.VERIFY
 
     def halt_reason(self, reports: Sequence[TrialReport], trial: int, elapsed: float) -> str | None:
         budget = self.budget

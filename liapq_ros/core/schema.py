@@ -157,9 +157,9 @@ SCHEMA: tuple[ParameterSpec, ...] = (
     ParameterSpec("labeling", "string", "bellman", "LIAPQ's Converged(s): bellman (the paper's bound test plus "
                   "LRTDP's Bellman-error test and backups on the learner's own experience) or paper (the "
                   "paper's bound test alone)", (LEARNER,), choices=LABELINGS),
-    ParameterSpec("verification_value_check", "bool", False, "LIAPQ: a verification run also fails when this "
+    ParameterSpec("verification_value_check", "bool", True, "LIAPQ: a verification run also fails when this "
                   "robot's mean discounted return over the frozen verification trials is more than eps/2 (and 2 "
-                  "standard errors) below its V_j(s0), after 20 of them", (LEARNER,)),
+                  "standard errors) below its V_j(s0), after 20 of them (false: arriving is enough)", (LEARNER,)),
     ParameterSpec("mode", "string", "train", "train: learn from scratch (or resume); play: load the tables "
                   "(tables_dir, else output_dir) and deploy the team without learning", (LEARNER, COORDINATOR),
                   choices=MODES),
@@ -179,9 +179,9 @@ SCHEMA: tuple[ParameterSpec, ...] = (
                   (COORDINATOR,), 0.0, 1e9),
     ParameterSpec("evaluation_interval", "int", 0, "Evaluate V^pi(s0) every this many trials (0: at halt only); "
                   "the learners publish their greedy policy then", (COORDINATOR,), 0, 2**62),
-    ParameterSpec("verification_trials", "int", 200, "Halt only after this many verification trials in a row "
-                  "(the learned team from s0, as deployed and as frozen, in turn) reached the goals; 0: the "
-                  "paper's halt at Definition 3", (COORDINATOR,), 0, 1_000_000),
+    ParameterSpec("verification_trials", "int", 1000, "Halt only after this many verification trials in a row "
+                  "(the learned team from s0, the first half as deployed, then as frozen) reached the goals; 0: "
+                  "the paper's halt at Definition 3", (COORDINATOR,), 0, 1_000_000),
     ParameterSpec("deployment_episodes", "int", 200, "Episodes of the deployed team from s0: after training "
                   "(success rate in the summary; 0: none), or the whole run in mode play",
                   (COORDINATOR,), 0, 100_000_000),

@@ -22,17 +22,16 @@ from ..core.game import GridGame
 from .runs import RunSpec
 
 CONFIG_SCENARIOS = ("corridor", "door", "pocket", "door_three_robots")
-#: LIAPQ's stopping rules: the default (Bellman-error labeling, verification trials), the paper's,
-#: and the default with the learners' value check of the verification trials (opt-in for now).
-RULES = {"default": {"labeling": "bellman", "verification_trials": 200},
-         "paper": {"labeling": "paper", "verification_trials": 0},
-         "value-check": {"labeling": "bellman", "verification_trials": 200, "verification_value_check": True}}
+#: LIAPQ's stopping rules: the default (Bellman-error labeling, verification trials with the
+#: learners' value check) and the paper's.
+RULES = {"default": {"labeling": "bellman", "verification_trials": 1000, "verification_value_check": True},
+         "paper": {"labeling": "paper", "verification_trials": 0, "verification_value_check": False}}
 
 
 #: What each part of the default rule buys (run on these scenarios at eps = 0.1): the
 #: Bellman-error labeling alone, and the verification trials with the paper's labeling.
 ABLATIONS = {name: {"liapq-eps0.1-bellman-only": {"labeling": "bellman", "verification_trials": 0},
-                    "liapq-eps0.1-verification-only": {"labeling": "paper", "verification_trials": 200}}
+                    "liapq-eps0.1-verification-only": {"labeling": "paper", "verification_trials": 1000}}
              for name in ("corridor", "door")}
 
 

@@ -104,16 +104,11 @@ def coordination_section(groups: dict, plan, figures_dir_name: str = "figures") 
     add("The paper's open grid needs little coordination. These games do: a one-cell corridor two robots pass in "
         "opposite directions, a wall with a door, three robots through one door, a corridor with one side pocket "
         "(`config/corridor.yaml`, `door.yaml`, `door_three_robots.yaml`, `pocket.yaml`). LIAPQ runs with the "
-        "default stopping rule (Bellman-error labeling and 200 verification trials, `labeling: bellman`, "
-        "`verification_trials: 200`) and with the paper's (`-paper`: `labeling: paper`, `verification_trials: 0`); "
-        "IAPQ and the independent learners (IQL) run for a trial budget. Why the paper's rule certifies teams that "
-        "never arrive, and what each part of the default rule does: [coordination.md](coordination.md).")
-    add("")
-    add("`-value-check` is the default rule with the learners' value check of the verification trials "
-        "(`verification_value_check: true`, not the default yet): a learner whose mean discounted return over "
-        "the frozen verification trials in a row falls more than ε/2 (and two standard errors) below its own "
-        "V_j(s0), after 20 of them, fails the verification and drops the labels of the states they visited "
-        "([coordination.md](coordination.md), \"The value check\").")
+        "default stopping rule (Bellman-error labeling, `labeling: bellman`, and 1000 verification trials with the "
+        "learners' value check, `verification_trials: 1000`, `verification_value_check: true`) and with the "
+        "paper's (`-paper`: `labeling: paper`, `verification_trials: 0`); IAPQ and the independent learners (IQL) "
+        "run for a trial budget. Why the paper's rule certifies teams that never arrive, and what each part of the "
+        "default rule does: [coordination.md](coordination.md).")
     add("")
     add(f"A run is **good** when it halted by its stopping rule, V^π(s0) ≥ V*(s0) − ε, the frozen greedy policy "
         f"reaches the goals with probability ≥ 0.99 and the deployed team (SPEC section 6, "
@@ -137,8 +132,8 @@ def coordination_section(groups: dict, plan, figures_dir_name: str = "figures") 
         if game.num_robots > 2 and plan.coordination_settings_large:
             add("")
             add(f"Cut for compute: on this scenario only {', '.join(plan.coordination_settings_large)} ran, on "
-                f"{len(seeds)} seeds (with three robots a run at ε = 0.01 takes about 25 CPU-minutes); "
-                "the other settings, more seeds and the comparison with IAPQ are not in this reproduction.")
+                f"{len(seeds)} seeds (with three robots IAPQ's and IQL's budgets take about 5 CPU-minutes a run); "
+                "the paper's rule and the comparison with IAPQ are not in this reproduction.")
         add("")
         add(TABLE_HEAD[0])
         add(TABLE_HEAD[1])
@@ -182,7 +177,7 @@ def coordination_section(groups: dict, plan, figures_dir_name: str = "figures") 
 
 def _setting_order(setting: str) -> tuple:
     label = setting.split("/", 1)[1]
-    return ("liapq" not in label, "paper" in label, "value-check" in label, "eps0.01" in label, label)
+    return ("liapq" not in label, "paper" in label, "eps0.01" in label, label)
 
 
 def _ratio(value) -> str:
@@ -198,7 +193,8 @@ def _ablation(groups: dict) -> list[str]:
     L = ["### What each part of the default rule does (ε = 0.1)", "",
          "The two parts alone on the corridor and the door, beside the default rule and the paper's (from the "
          "tables above): `bellman-only` is the Bellman-error labeling without verification trials "
-         "(`verification_trials: 0`), `verification-only` the paper's labeling with 200 verification trials.", "",
+         "(`verification_trials: 0`), `verification-only` the paper's labeling with the default's verification "
+         "(1000 trials, the value check).", "",
          TABLE_HEAD[0], TABLE_HEAD[1]]
     for name in ABLATIONS:
         rows = [(f"{name}/liapq-eps0.1", groups.get(("coordination", f"{name}/liapq-eps0.1")))]
@@ -220,13 +216,11 @@ def _variants(groups: dict, plan) -> list[str]:
          "Other corridor lengths and side areas, door positions and grid sizes, pockets, and success probabilities "
          "(`experiments/coordination.py: variant_games`): how many seeds are good, and the median learning "
          "iterations.", "",
-         "| game | V*(s0) | ε = 0.1 good | iterations | ε = 0.01 good | iterations | ε = 0.1, paper's rule good "
-         "| ε = 0.1 value check good | iterations | ε = 0.01 value check good | iterations |",
-         "|---|---|---|---|---|---|---|---|---|---|---|"]
+         "| game | V*(s0) | ε = 0.1 good | iterations | ε = 0.01 good | iterations | ε = 0.1, paper's rule good |",
+         "|---|---|---|---|---|---|---|"]
     for name in plan.coordination_variants:
         cells = []
-        for label in ("liapq-eps0.1", "liapq-eps0.01", "liapq-eps0.1-paper", "liapq-eps0.1-value-check",
-                      "liapq-eps0.01-value-check"):
+        for label in ("liapq-eps0.1", "liapq-eps0.01", "liapq-eps0.1-paper"):
             stats = variants.get(f"{name}/{label}")
             if stats is None:
                 cells.append("n/a")

@@ -110,10 +110,11 @@ def make_plan(quick: bool, figure: str, seeds: int, sweep: bool = False) -> Plan
         scale_max_iterations_3=150_000, scale_max_wall_time=900.0, checkpoints_per_decade=12,
         sweep_liapq_max_iterations=1_000_000,
         coordination_scenarios=CONFIG_SCENARIOS, coordination_seeds=tuple(range(1, max(1, seeds) + 1)),
-        # Cut for compute (2 cores, one session): with three robots an eps = 0.01 run takes ~25
-        # CPU-minutes, IAPQ's and IQL's budgets ~5 each; the paper scenario's runs with the
-        # paper's rule (the "before" of the default rule) take 3 seeds.
-        coordination_seeds_large=(1, 2, 3), coordination_settings_large=("liapq-eps0.1",),
+        # Cut for compute (2 cores): with three robots LIAPQ's default rule runs on all seeds
+        # (~2.5 CPU-minutes a run at eps = 0.1, ~5 at 0.01), IAPQ, IQL and the paper's rule not
+        # (IAPQ's and IQL's budgets take ~5 CPU-minutes each); the paper scenario's runs with
+        # the paper's rule (the "before" of the default rule) take 3 seeds.
+        coordination_settings_large=("liapq-eps0.1", "liapq-eps0.01"),
         coordination_variants=tuple(v.name for v in variant_games()), paper_rule_seeds=(1, 2, 3))
 
 
@@ -217,7 +218,7 @@ def coordination_runs(plan: Plan) -> list[RunSpec]:
         caps = dict(budget) if game.num_robots == 2 else dict(budget, max_iterations=budget["max_iterations"] // 2)
         runs = [("iapq", "iapq", dict(max_trials=trials)), ("iql", "iql", dict(max_trials=trials))]
         for eps in EPSILONS:
-            for rule in ("default", "paper", "value-check"):
+            for rule in ("default", "paper"):
                 runs.append((f"{liapq_name(eps)}{rule_name(rule)}", "liapq", dict(epsilon=eps, **RULES[rule], **caps)))
         if game.num_robots > 2 and plan.coordination_settings_large:
             runs = [run for run in runs if run[0] in plan.coordination_settings_large]
@@ -232,8 +233,7 @@ def coordination_runs(plan: Plan) -> list[RunSpec]:
                 specs.extend(with_seed(spec, s) for s in plan.coordination_seeds)
     variants = {v.name: v.game for v in variant_games()}
     for name in plan.coordination_variants:
-        for eps, rule in ((0.1, "default"), (0.01, "default"), (0.1, "paper"), (0.1, "value-check"),
-                          (0.01, "value-check")):
+        for eps, rule in ((0.1, "default"), (0.01, "default"), (0.1, "paper")):
             spec = coordination_spec("coordination-variants", f"{name}/{liapq_name(eps)}{rule_name(rule)}", "liapq",
                                      variants[name], epsilon=eps, checkpoints_per_decade=0, **RULES[rule], **budget)
             specs.extend(with_seed(spec, s) for s in plan.coordination_seeds)

@@ -84,7 +84,7 @@ class RunSpec:
     first_checkpoint: int = 10
     labeling: str = "bellman"         # LIAPQ's Converged(s): bellman | paper
     verification_trials: int = DEFAULT_VERIFICATION_TRIALS   # 0: the paper's halt
-    verification_value_check: bool = False   # the learners' value check of the verification trials
+    verification_value_check: bool = LearnerConfig.verification_value_check   # the learners' value check
     deployment_episodes: int = DEFAULT_DEPLOYMENT_EPISODES
     team_picture: bool = False        # draw the learned team (figures/teams/<key>.png beside data/)
 
@@ -121,7 +121,7 @@ class RunSpec:
         return (self.width * self.height) ** self.num_robots
 
     def to_dict(self) -> dict:
-        """Return the fields; ``verification_value_check`` only when set (the digests of older runs stay)."""
+        """Return the fields; ``verification_value_check`` only when set (the digests of runs made before it)."""
         fields = asdict(self)
         if not fields["verification_value_check"]:
             del fields["verification_value_check"]
