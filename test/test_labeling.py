@@ -381,7 +381,7 @@ def test_the_maintained_reachable_set_is_a_fresh_search_after_every_trial(config
     # edges: only a removed tree edge takes states out); a search from scratch must find
     # the same states, the same successors and the same proposal after every trial.
     from liapq_ros.core.engine import Engine
-    from liapq_ros.core.learner import ReachableStates
+    from liapq_ros.core.reachable import ReachableStates
     from liapq_ros.core.scenario import config_directory, scenario_from_files
 
     engine = Engine(scenario_from_files([config_directory() / config_file]).run)
