@@ -404,7 +404,7 @@ def test_the_default_rule_leaves_a_pocket_team_that_gets_through(seed):
     result = pocket_run(seed, deployment_episodes=100).run()
     summary = result.summary
     assert summary.halted and summary.halt_reason == HALT_SOLVED
-    assert summary.verification_trials >= 200
+    assert summary.verification_trials >= 1000
     assert summary.v_star_start - summary.v_pi_start <= 0.1
     assert summary.reach_probability_pi >= 0.99
     assert summary.deployment["success_rate"] >= 0.99
