@@ -9,12 +9,8 @@ greedy successors and keeps no value of its own.
 from __future__ import annotations
 
 import heapq
-from typing import TYPE_CHECKING
 
 from .protocol import NO_STATE
-
-if TYPE_CHECKING:
-    from .learner import LabeledAdaptivePlayQLearner
 
 
 class ReachableStates:
@@ -46,7 +42,9 @@ class ReachableStates:
     minimum over (updates, state) of the searched set.
     """
 
-    def __init__(self, learner: "LabeledAdaptivePlayQLearner"):
+    def __init__(self, learner):
+        # learner: the core.learner.LabeledAdaptivePlayQLearner it serves (not imported: that
+        # module imports this one).
         self.learner = learner
         self.expanded: dict[int, tuple[int, ...]] | None = None   # None: search from scratch
         self.reached: set[int] = set()
