@@ -57,6 +57,7 @@ from liapq_ros.core.engine import Engine, RunConfig  # noqa: E402
 from liapq_ros.core.game import GridGame  # noqa: E402
 from liapq_ros.core.learner import LearnerConfig  # noqa: E402
 from liapq_ros.core.referee import Budget  # noqa: E402
+from liapq_ros.core.schema import SPECS  # noqa: E402
 
 PAPER_STARTS = ((0, 0), (7, 0))
 PAPER_GOALS = ((7, 4), (0, 4))
@@ -68,8 +69,8 @@ QUICK_TRIALS = {"paper_apq": 50}
 
 #: The paper's rule: Definition 1 alone, the halt at Definition 3.
 PAPER_RULE = {"labeling": "paper", "verification_trials": 0}
-#: The default rule (core/learner.py, core/referee.py).
-DEFAULT_RULE = {"labeling": "bellman", "verification_trials": 1000, "verification_value_check": True}
+#: The default rule (core/learner.py, core/referee.py): the schema's defaults.
+DEFAULT_RULE = {name: SPECS[name].default for name in ("labeling", "verification_trials", "verification_value_check")}
 
 
 def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int, dict]]:

@@ -19,19 +19,21 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..core.game import GridGame
+from ..core.schema import SPECS
 from .runs import RunSpec
 
 CONFIG_SCENARIOS = ("corridor", "door", "pocket", "door_three_robots")
-#: LIAPQ's stopping rules: the default (Bellman-error labeling, verification trials with the
-#: learners' value check) and the paper's.
-RULES = {"default": {"labeling": "bellman", "verification_trials": 1000, "verification_value_check": True},
+#: LIAPQ's stopping rules: the default (the schema's defaults: Bellman-error labeling,
+#: verification trials with the learners' value check) and the paper's.
+RULE_PARAMETERS = ("labeling", "verification_trials", "verification_value_check")
+RULES = {"default": {name: SPECS[name].default for name in RULE_PARAMETERS},
          "paper": {"labeling": "paper", "verification_trials": 0, "verification_value_check": False}}
 
 
 #: What each part of the default rule buys (run on these scenarios at eps = 0.1): the
 #: Bellman-error labeling alone, and the verification trials with the paper's labeling.
 ABLATIONS = {name: {"liapq-eps0.1-bellman-only": {"labeling": "bellman", "verification_trials": 0},
-                    "liapq-eps0.1-verification-only": {"labeling": "paper", "verification_trials": 1000}}
+                    "liapq-eps0.1-verification-only": dict(RULES["default"], labeling="paper")}
              for name in ("corridor", "door")}
 
 

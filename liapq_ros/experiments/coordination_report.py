@@ -12,8 +12,10 @@ import math
 from typing import Sequence
 
 from .analysis import GOOD_REACH, SettingStats, median, quality_match
-from .coordination import ABLATIONS, config_game, variant_games
+from .coordination import ABLATIONS, RULES, config_game, variant_games
 from .runs import RunOutcome, team_picture_name
+
+DEFAULT_RULE = RULES["default"]
 
 GOOD_DEPLOYMENT = 0.99
 
@@ -104,8 +106,10 @@ def coordination_section(groups: dict, plan, figures_dir_name: str = "figures") 
     add("The paper's open grid needs little coordination. These games do: a one-cell corridor two robots pass in "
         "opposite directions, a wall with a door, three robots through one door, a corridor with one side pocket "
         "(`config/corridor.yaml`, `door.yaml`, `door_three_robots.yaml`, `pocket.yaml`). LIAPQ runs with the "
-        "default stopping rule (Bellman-error labeling, `labeling: bellman`, and 1000 verification trials with the "
-        "learners' value check, `verification_trials: 1000`, `verification_value_check: true`) and with the "
+        f"default stopping rule (Bellman-error labeling, `labeling: {DEFAULT_RULE['labeling']}`, and "
+        f"{DEFAULT_RULE['verification_trials']} verification trials with the learners' value check, "
+        f"`verification_trials: {DEFAULT_RULE['verification_trials']}`, `verification_value_check: "
+        f"{str(DEFAULT_RULE['verification_value_check']).lower()}`) and with the "
         "paper's (`-paper`: `labeling: paper`, `verification_trials: 0`); IAPQ and the independent learners (IQL) "
         "run for a trial budget. Why the paper's rule certifies teams that never arrive, and what each part of the "
         "default rule does: [coordination.md](coordination.md).")
@@ -194,7 +198,7 @@ def _ablation(groups: dict) -> list[str]:
          "The two parts alone on the corridor and the door, beside the default rule and the paper's (from the "
          "tables above): `bellman-only` is the Bellman-error labeling without verification trials "
          "(`verification_trials: 0`), `verification-only` the paper's labeling with the default's verification "
-         "(1000 trials, the value check).", "",
+         f"({DEFAULT_RULE['verification_trials']} trials, the value check).", "",
          TABLE_HEAD[0], TABLE_HEAD[1]]
     for name in ABLATIONS:
         rows = [(f"{name}/liapq-eps0.1", groups.get(("coordination", f"{name}/liapq-eps0.1")))]
