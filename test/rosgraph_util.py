@@ -31,6 +31,11 @@ DEFAULT_FILES = [CONFIG / name for name in ("default_game.yaml", "robot_0.yaml",
 
 # A 3 x 3 crossing that LIAPQ solves in about a thousand short trials.
 TINY_GAME = ["width=3", "height=3", "starts=[0, 0, 2, 0]", "goals=[2, 2, 0, 2]"]
+# ... and its runs with 200 verification trials before the halt instead of the default 1,000,
+# for the tests that run it to its halt over ROS for something else than the verification
+# (the default's are a quarter of such a run's rounds; the tests of the default scenario and
+# of the coordination games keep the default).
+TINY_RUN = [*TINY_GAME, "verification_trials=200"]
 
 
 GRAPH_FILES = DEFAULT_FILES

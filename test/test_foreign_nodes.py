@@ -24,7 +24,7 @@ import time
 import numpy as np
 import pytest
 
-from rosgraph_util import (REPO, TINY_GAME, node_counters, read_summary, read_tables, read_trials_csv, set_args,
+from rosgraph_util import (REPO, TINY_RUN, node_counters, read_summary, read_tables, read_trials_csv, set_args,
                            trials_done)
 
 pytestmark = pytest.mark.ros
@@ -33,7 +33,7 @@ SUMMARY_KEYS = {"algorithm", "seed", "halted", "halt_reason", "trials", "iterati
                 "expected_steps_star", "expected_steps_pi", "reach_probability_pi", "known_states", "solved_states",
                 "final_policies_missing", "deployment"}
 # epsilon 0.02: a run long enough (~3,000 trials) for the strangers to come while labels exist.
-SETS = [*TINY_GAME, "epsilon=0.02", "deployment_episodes=10", "checkpoint_interval=0"]
+SETS = [*TINY_RUN, "epsilon=0.02", "deployment_episodes=10", "checkpoint_interval=0"]
 
 
 def assert_same_as_in_process(out, tmp_path, liapq, sets=SETS):

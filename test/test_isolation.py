@@ -17,7 +17,7 @@ import sys
 
 import pytest
 
-from rosgraph_util import REPO, TINY_GAME, read_summary, read_trials_csv, require_rclpy, ros_env, set_args
+from rosgraph_util import REPO, TINY_GAME, TINY_RUN, read_summary, read_trials_csv, require_rclpy, ros_env, set_args
 
 from liapq_ros.domains import NoFreeDomain, domain_in_use, domain_ports, reserve_domain
 
@@ -110,7 +110,7 @@ def test_two_launches_at_once_without_a_domain_each_give_their_seeds_run(tmp_pat
     runs = {}
     for seed in (1, 2):
         out = tmp_path / f"ros_seed{seed}"
-        runs[seed] = (out, cli("launch", "--json", "--out", str(out), *set_args([*TINY_GAME, f"seed={seed}"]),
+        runs[seed] = (out, cli("launch", "--json", "--out", str(out), *set_args([*TINY_RUN, f"seed={seed}"]),
                                env=env_without_domain()))
     domains = {}
     for seed, (out, proc) in runs.items():
@@ -124,7 +124,7 @@ def test_two_launches_at_once_without_a_domain_each_give_their_seeds_run(tmp_pat
     for seed, (ros_out, _) in runs.items():
         local_out = tmp_path / f"train_seed{seed}"
         train = subprocess.run([sys.executable, "-m", "liapq_ros.cli", "train", "--json", "--out", str(local_out),
-                                *set_args([*TINY_GAME, f"seed={seed}"])], capture_output=True, text=True,
+                                *set_args([*TINY_RUN, f"seed={seed}"])], capture_output=True, text=True,
                                timeout=300, env=ros_env(), cwd=REPO)
         assert train.returncode == 0, train.stderr
         ros, local = read_summary(ros_out), read_summary(local_out)

@@ -21,14 +21,14 @@ import threading
 
 import pytest
 
-from rosgraph_util import REPO, TINY_GAME, set_args
+from rosgraph_util import REPO, TINY_RUN, set_args
 
 pytestmark = pytest.mark.ros
 
 PROGRESS = re.compile(r"trials [\d,]+ \| iterations [\d,]+ \| (?:[\d,]+ steps/s \| )?solved states: robot 0 \d+, "
                       r"robot 1 \d+ \| s0 solved by: [a-z0-9, ]+ \| [\d.]+ s")
 MISSING = re.compile(r"missing \(liveliness lost\)|is missing|missing: ")
-SETS = set_args([*TINY_GAME, "epsilon=0.02", "deployment_episodes=10"])
+SETS = set_args([*TINY_RUN, "epsilon=0.02", "deployment_episodes=10"])
 
 
 def on_a_terminal(args, env) -> tuple[int, str, str]:

@@ -22,8 +22,8 @@ import time
 
 import pytest
 
-from rosgraph_util import (REPO, TINY_GAME, Graph, Monitor, node_command, node_counters, proc_alive, read_summary,
-                           set_args, trials_done)
+from rosgraph_util import (REPO, TINY_GAME, TINY_RUN, Graph, Monitor, node_command, node_counters, proc_alive,
+                           read_summary, set_args, trials_done)
 
 DETECTION_BOUND_S = 4.0
 SIGNAL_BOUND_S = 2.0
@@ -73,7 +73,7 @@ def _wait_trials(monitor: Monitor, graph: Graph, at_least: int, timeout: float =
 def test_a_killed_learner_is_detected_and_resumes_from_its_checkpoint(tmp_path, isolated, make_graph, make_monitor):
     # epsilon 0.02: ~3,200 trials to the halt (0.1: ~1,200), so that both kills, which the
     # test times by the 1 Hz status, come long before the run could halt.
-    sets = [*TINY_GAME, f"epsilon={RESUME_EPSILON}", "checkpoint_interval=10", "resume=true"]
+    sets = [*TINY_RUN, f"epsilon={RESUME_EPSILON}", "checkpoint_interval=10", "resume=true"]
     graph = make_graph(sets, env=isolated)
     monitor = make_monitor()
     latencies = []
@@ -161,7 +161,7 @@ def test_no_halt_is_declared_while_a_learner_is_missing(tmp_path, isolated, make
 
 
 def test_a_restarted_world_continues_the_run(tmp_path, isolated, make_graph, make_monitor):
-    graph = make_graph([*TINY_GAME, f"epsilon={RESUME_EPSILON}"], env=isolated)   # the kill long before the halt
+    graph = make_graph([*TINY_RUN, f"epsilon={RESUME_EPSILON}"], env=isolated)   # the kill long before the halt
     monitor = make_monitor()
     try:
         time.sleep(1.0)

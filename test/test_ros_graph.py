@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from rosgraph_util import (CONFIG, DEFAULT_FILES, TINY_GAME, file_args, read_summary, read_tables, read_trials_csv,
+from rosgraph_util import (CONFIG, DEFAULT_FILES, TINY_RUN, file_args, read_summary, read_tables, read_trials_csv,
                            set_args)
 
 from liapq_ros.core.engine import Engine
@@ -129,7 +129,7 @@ def test_every_topic_carries_its_documented_messages(tmp_path, graph_env, liapq)
     recorder = _Recorder(num_robots=2)
     try:
         time.sleep(1.0)  # let the recorder be discovered before the graph starts
-        result = liapq("launch", "--json", "--out", str(tmp_path), *set_args(TINY_GAME), timeout=300)
+        result = liapq("launch", "--json", "--out", str(tmp_path), *set_args(TINY_RUN), timeout=300)
         assert result.returncode == 0, result.stderr[-3000:]
         recorder.drain()
     finally:
