@@ -104,6 +104,64 @@ def test_a_consistent_chain_is_labeled_by_both_rules():
         assert learner.solved_at == {S1: 1, S2: 1, S3: 1}      # labeled at the end of trial 1
 
 
+def stale_side_action(labeling: str):
+    """
+    Return a learner whose S2 has a fresh greedy action (E) and a stale other one (W).
+
+    40 x (S3, E) -> terminal: Q(S3, E, W) = -0.04 exactly. 40 x (S2, E) -> S3:
+    Q(S2, E, W) = -0.04 + 0.9 (-0.04) = -0.076, its backup too. 40 x (S2, W) -> S1 while S1
+    is unknown: Q(S2, W, W) = -0.04 + 0.9 Q*(S1, E) = -0.04 + 0.9 (-0.1084) = -0.13756.
+    Then 40 x (S1, E) -> S2 with reward -0.3 (as if it always collided): V(S1) is now
+    Q*(S1, N) = -0.04 + 0.9 (-0.1084) = -0.13756 (N and S unobserved), so W's backup in S2
+    is -0.04 + 0.9 (-0.13756) = -0.163804: W's Q-value is 0.026244 too high. S2's value,
+    -0.076 (E), and its backup agree.
+    """
+    learner = chain_learner(labeling)
+    for _ in range(40):
+        learner.observe(S3, E + 4 * W, -0.04, TERMINAL)
+    for _ in range(40):
+        learner.observe(S2, E + 4 * W, -0.04, S3)
+    for _ in range(40):
+        learner.observe(S2, W + 4 * W, -0.04, S1)
+    for _ in range(40):
+        learner.observe(S1, E + 4 * W, -0.3, S2)
+    return learner
+
+
+def test_the_q_value_bellman_error_of_a_stale_side_action_by_hand():
+    learner = stale_side_action("bellman_q")
+    assert learner.records[S2].q[W, W] == pytest.approx(-0.13756, abs=1e-12)
+    assert learner.state_value(S1) == pytest.approx(-0.13756, abs=1e-12)
+    backups = learner.model_backups(S2)
+    assert backups[E, W] == pytest.approx(-0.076, abs=1e-12) and backups[W, W] == pytest.approx(-0.163804, abs=1e-12)
+    assert learner.greedy_action(S2) == E and learner.state_value(S2) == pytest.approx(-0.076, abs=1e-12)
+    assert learner.bellman_error(S2) == pytest.approx(0.0, abs=1e-12)            # the value's: E is fresh
+    assert learner.q_bellman_error(S2) == pytest.approx(0.026244, abs=1e-12)     # W's Q-value is not
+    assert learner.summary(S2).converged                                        # the bound test passes
+
+
+def test_a_stale_side_action_is_labeled_by_the_value_test_and_not_by_the_q_value_test():
+    value_test, q_test = stale_side_action("bellman"), stale_side_action("bellman_q")
+    assert value_test.converged(S2) and value_test.check_solved(S2)
+    assert value_test.solved == {S2, S3}
+    assert value_test.records[S2].q[W, W] == pytest.approx(-0.13756, abs=1e-12)    # left stale under the label
+    assert not q_test.converged(S2) and not q_test.check_solved(S2)
+    assert q_test.solved == set()
+    # The failed check backed S2 up: W now has its model's value, and the next check labels S2.
+    assert q_test.records[S2].q[W, W] == pytest.approx(-0.163804, abs=1e-12)
+    assert q_test.q_bellman_error(S2) == pytest.approx(0.0, abs=1e-12)
+    assert q_test.check_solved(S2) and q_test.solved == {S2, S3}
+
+
+def test_the_q_value_test_labels_a_consistent_chain_as_the_value_test_does():
+    learner = chain_learner("bellman_q")
+    for state in (S3, S2, S1):
+        for _ in range(40):
+            learner.observe(state, E + 4 * W, -0.04, state + 1)
+    assert learner.q_bellman_error(S1) == pytest.approx(0.0, abs=1e-12)
+    assert learner.check_solved(S1) and learner.solved == {S1, S2, S3}
+
+
 # --------------------------------------------------------------------------------------
 # Verification trials: a hand-made deadlock in front of a door
 # --------------------------------------------------------------------------------------

@@ -99,6 +99,7 @@ def learner_view(learner, state: int) -> dict:
             "upper": upper.tolist(), "lower": lower.tolist(),
             "labeling": learner.config.labeling, "bound_test": bool(summary.converged),
             "bellman_error": float(learner.bellman_error(state)),
+            "q_bellman_error": float(learner.q_bellman_error(state)),
             "bellman_tolerance": float(learner.bellman_tolerance),
             "converged": bool(learner.converged(state)),
             "tr_successors": [[list(c) for c in game.decode_state(s)] for s in summary.successors],
@@ -132,10 +133,11 @@ def format_view(view: dict) -> str:
     if "upper" in view:
         lines.append("    Pr(Z): " + _vector(view["new_successor_probability"]))
         lines.append("    upper: " + _vector(view["upper"]) + "   lower: " + _vector(view["lower"]))
-        rule = "" if view["labeling"] == "bellman" else ", which the paper's rule does not test"
+        rule = {"bellman": "the rule tests the value's", "bellman_q": "the rule tests both"}.get(
+            view["labeling"], "the paper's rule tests neither")
         lines.append(f"    bound test (Definition 1 i) {'passes' if view['bound_test'] else 'fails'}; Bellman error "
-                     f"{view['bellman_error']:.4f} (tolerance {view['bellman_tolerance']:.4f}{rule}); converged "
-                     f"{view['converged']}")
+                     f"{view['bellman_error']:.4f} of the value, {view['q_bellman_error']:.4f} of the Q-values "
+                     f"(tolerance {view['bellman_tolerance']:.4f}, {rule}); converged {view['converged']}")
         successors = "; ".join(" ".join(f"({x},{y})" for x, y in cells) for cells in view["tr_successors"])
         lines.append(f"    Tr-successors of the greedy action: {successors or 'none'}")
         when = view["solved_after_trial"]

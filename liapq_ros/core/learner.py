@@ -68,7 +68,7 @@ class LearnerConfig:
     relaxation: str = "value_iteration"
     relaxation_episodes: int = 2000
     seed: int = 0
-    labeling: str = "bellman"         # LIAPQ's Converged(s): bellman | paper (LABELINGS)
+    labeling: str = "bellman"         # LIAPQ's Converged(s): bellman | bellman_q | paper (LABELINGS)
     verification_value_check: bool = True   # also test the frozen team's returns against V_j(s0)
 
     def validate(self, num_robots: int) -> None:
@@ -549,6 +549,12 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
       observed (a_j, a_-j) gets Q = B, so that the values reach their fixed point on the
       experience instead of averaging stale targets.
 
+    ``labeling = "bellman_q"`` tests the Bellman error of every observed Q-value as well:
+    |Q_j(s, a_j, a_-j) - B(s, a_j, a_-j)| <= eps (1 - gamma) for each observed joint action.
+    The value's residual only sees the best action; a stale Q-value of another action can
+    sit just below it and take over when the history moves after the label (a team that
+    arrives, more than eps below the optimum: docs/coordination.md).
+
     ``labeling = "paper"`` is the paper's rule alone.
     """
 
@@ -560,7 +566,8 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         self.solved: set[int] = set()
         #: state -> the number of the trial after which it was labeled (diagnostics)
         self.solved_at: dict[int, int] = {}
-        self.bellman_labeling = config.labeling == "bellman"
+        self.bellman_labeling = config.labeling in ("bellman", "bellman_q")
+        self.q_value_labeling = config.labeling == "bellman_q"
         self.bellman_tolerance = config.epsilon * (1.0 - game.discount)
         self._epsilon, self._delta = config.epsilon, config.delta
         # OpponentHistory.frequent_count(delta) of a window of each length 0..memory
@@ -652,10 +659,16 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         return LabelingSummary(best, converged, successors)
 
     def converged(self, state: int) -> bool:
-        """Converged(s): Definition 1 (i), plus the Bellman-error test with ``labeling = bellman``."""
+        """Converged(s): Definition 1 (i), plus the Bellman-error test with ``labeling = bellman`` or ``bellman_q``."""
         if not self.summary(state).converged:
             return False
-        return not self.bellman_labeling or self.bellman_error(state) <= self.bellman_tolerance
+        if not self.bellman_labeling:
+            return True
+        return self.labeling_error(state) <= self.bellman_tolerance
+
+    def labeling_error(self, state: int) -> float:
+        """Return the Bellman error the labeling tests: with ``bellman_q`` :meth:`q_bellman_error`."""
+        return self.q_bellman_error(state) if self.q_value_labeling else self.bellman_error(state)
 
     # ----------------------------------------------------------------------------------
     # The empirical model: Bellman error and backups (labeling = bellman)
@@ -734,6 +747,26 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         for index, value in self._backups(record):     # flat index a_j * K + a_-j
             backed_up.flat[index] = value
         return abs(self.state_value(state) - max(backed_up.dot(record.history.distribution()).tolist()))
+
+    def q_bellman_error(self, state: int) -> float:
+        """
+        Return the larger of :meth:`bellman_error` and max |Q_j(s, a) - B(s, a)| over the observed joint actions a.
+
+        The test of ``labeling = bellman_q``: every Q-value the learner has experience of
+        agrees with its backup on that experience, so no stale value is left to take over
+        the greedy action later.
+        """
+        record = self.records.get(state)
+        if record is None:
+            return 0.0
+        q = record.q
+        backed_up = q.copy()
+        flat, value_of = backed_up.reshape(-1), q.item
+        error = 0.0
+        for index, value in self._backups(record):     # flat index a_j * K + a_-j
+            flat[index] = value
+            error = max(error, abs(value_of(index) - value))
+        return max(error, abs(self.state_value(state) - max(backed_up.dot(record.history.distribution()).tolist())))
 
     def backup(self, state: int) -> None:
         """Apply LRTDP's update: Q(s, a_j, a_-j) <- B(s, a_j, a_-j) for every observed joint action."""
@@ -851,7 +884,7 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         for _ in range(RESOLVE_SWEEPS):
             for state in visited:
                 self.backup(state)
-            if max((self.bellman_error(state) for state in visited), default=0.0) < RESOLVE_TOLERANCE:
+            if max((self.labeling_error(state) for state in visited), default=0.0) < RESOLVE_TOLERANCE:
                 break
 
     def forget_labels_of(self, states) -> int:

@@ -20,8 +20,9 @@ ALL_ROLES = (WORLD, LEARNER, COORDINATOR)
 ALGORITHMS = ("iapq", "liapq", "apq")
 RELAXATIONS = ("value_iteration", "q_learning")
 #: LIAPQ's Converged(s) (Definition 1, i): ``bellman`` adds LRTDP's Bellman-error test and
-#: backups to the paper's bound test; ``paper`` is the paper's test alone (core/learner.py).
-LABELINGS = ("bellman", "paper")
+#: backups to the paper's bound test; ``bellman_q`` tests the Bellman error of every observed
+#: Q-value, not only of the state's value; ``paper`` is the paper's test alone (core/learner.py).
+LABELINGS = ("bellman", "bellman_q", "paper")
 #: What a run does: ``train`` learns; ``play`` deploys saved tables (SPEC section 6).
 MODES = ("train", "play")
 
@@ -155,8 +156,9 @@ SCHEMA: tuple[ParameterSpec, ...] = (
     ParameterSpec("relaxation_episodes", "int", 2000, "Episodes of relaxation Q-learning",
                   (LEARNER,), 1, 10_000_000),
     ParameterSpec("labeling", "string", "bellman", "LIAPQ's Converged(s): bellman (the paper's bound test plus "
-                  "LRTDP's Bellman-error test and backups on the learner's own experience) or paper (the "
-                  "paper's bound test alone)", (LEARNER,), choices=LABELINGS),
+                  "LRTDP's Bellman-error test of the state's value and backups on the learner's own experience), "
+                  "bellman_q (the same test on every Q-value the learner has observed) or paper (the paper's "
+                  "bound test alone)", (LEARNER,), choices=LABELINGS),
     ParameterSpec("verification_value_check", "bool", True, "LIAPQ: a verification run also fails when this "
                   "robot's mean discounted return over the frozen verification trials is more than eps/2 (and 2 "
                   "standard errors) below its V_j(s0), after 20 of them (false: arriving is enough)", (LEARNER,)),
