@@ -32,7 +32,7 @@ RULES = {"default": {name: SPECS[name].default for name in RULE_PARAMETERS},
 
 #: What each part of the default rule buys (run on these scenarios at eps = 0.1): the
 #: Bellman-error labeling alone, and the verification trials with the paper's labeling.
-ABLATIONS = {name: {"liapq-eps0.1-bellman-only": {"labeling": "bellman", "verification_trials": 0},
+ABLATIONS = {name: {"liapq-eps0.1-bellman-only": {"labeling": RULES["default"]["labeling"], "verification_trials": 0},
                     "liapq-eps0.1-verification-only": dict(RULES["default"], labeling="paper")}
              for name in ("corridor", "door")}
 

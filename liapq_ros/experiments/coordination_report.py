@@ -159,7 +159,7 @@ def coordination_section(groups: dict, plan, figures_dir_name: str = "figures") 
                     f"to its halt (ratio {_ratio(ratio)}; {len(rows)} seeds; IAPQ's budget "
                     f"{iapq.runs[0].spec.max_trials:,} trials).")
         pictures = [r for st in settings.values() for r in st.runs if r.picture_path]
-        for run in sorted(pictures, key=lambda r: r.spec.labeling != "bellman"):
+        for run in sorted(pictures, key=lambda r: r.spec.labeling != DEFAULT_RULE["labeling"]):
             add("")
             add(f"![{run.spec.key}]({figures_dir_name}/teams/{team_picture_name(run.spec)})")
         add("")

@@ -82,7 +82,7 @@ class RunSpec:
     max_wall_time: float = 0.0
     checkpoints_per_decade: int = 12  # log-spaced V^pi(s0) checkpoints (0: final evaluation only)
     first_checkpoint: int = 10
-    labeling: str = "bellman"         # LIAPQ's Converged(s): bellman | bellman_q | paper
+    labeling: str = LearnerConfig.labeling    # LIAPQ's Converged(s): bellman | bellman_q | paper
     verification_trials: int = DEFAULT_VERIFICATION_TRIALS   # 0: the paper's halt
     verification_value_check: bool = LearnerConfig.verification_value_check   # the learners' value check
     deployment_episodes: int = DEFAULT_DEPLOYMENT_EPISODES
