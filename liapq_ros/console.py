@@ -73,13 +73,27 @@ def team_picture_title(d: dict, play: bool) -> str:
 
 
 def write_team_picture(out_dir, game, learners, title: str) -> None:
-    """Draw ``out_dir/team.png``: the most likely path of the learners' frozen greedy policy."""
+    """
+    Draw ``out_dir/team.png``: the most likely path of the learners' frozen greedy policy.
+
+    matplotlib is a dependency of the package (setup.py, package.xml) but not of the
+    nodes; where it is missing (a ROS machine set up without rosdep) the picture is left
+    out with one line on stderr, and every other result is written.
+    """
+    import sys
     from pathlib import Path
 
     from .core.diagnostics import most_likely_path
     from .picture import team_picture
 
-    team_picture(game, most_likely_path(game, learners), Path(out_dir) / "team.png", title)
+    path = Path(out_dir) / "team.png"
+    try:
+        import matplotlib  # noqa: F401 - only the picture needs it
+    except ImportError:
+        print(f"liapq: {path} not drawn: matplotlib is not installed (pip install matplotlib, "
+              "or apt install python3-matplotlib)", file=sys.stderr)
+        return
+    team_picture(game, most_likely_path(game, learners), path, title)
 
 
 def progress_text(trials: int, iterations: int, solved_states, start_state_solved, steps_per_s: float | None,

@@ -112,6 +112,17 @@ def test_train_json_and_output_files(tmp_path, cli):
             assert len(arrays["states"]) == summary["known_states"][robot]
 
 
+def test_train_without_matplotlib_writes_every_result_but_the_picture(tmp_path, cli, monkeypatch):
+    monkeypatch.setitem(sys.modules, "matplotlib", None)        # import matplotlib raises ImportError
+    out_dir = tmp_path / "run"
+    status, out, err = cli(["train", "--json", "--out", str(out_dir), "--max-trials", "5"])
+    assert status == 0, err
+    assert sorted(p.name for p in out_dir.iterdir()) == [
+        "robot_0_tables.npz", "robot_1_tables.npz", "summary.json", "trials.csv"]
+    assert "team.png not drawn: matplotlib is not installed" in err and "Traceback" not in err
+    assert json.loads(out)["trials"] == 5
+
+
 def test_train_is_reproducible(tmp_path, cli):
     args = ["train", "--json", "--max-trials", "4", "--set", "algorithm=iapq"]
     _, first, _ = cli(args)
