@@ -70,7 +70,10 @@ QUICK_TRIALS = {"paper_apq": 50}
 #: The paper's rule: Definition 1 alone, the halt at Definition 3.
 PAPER_RULE = {"labeling": "paper", "verification_trials": 0}
 #: The default rule (core/learner.py, core/referee.py): the schema's defaults.
-DEFAULT_RULE = {name: SPECS[name].default for name in ("labeling", "verification_trials", "verification_value_check")}
+#: (``if name in SPECS``: bench_core's child imports this module beside an older engine for
+#: :func:`fingerprint` alone, whose schema may lack a parameter.)
+DEFAULT_RULE = {name: SPECS[name].default for name in ("labeling", "verification_trials", "verification_value_check")
+                if name in SPECS}
 
 
 def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int, dict]]:
