@@ -20,7 +20,7 @@ Behaviour of :func:`run_graph`:
 * each stdout/stderr line of a child is written to the launcher's
   stdout/stderr as ``[name] line``;
 * it returns when the child named ``wait_for`` exits, with that exit code;
-  the others first get ``settle`` seconds (default 5) to exit by themselves
+  the others first get ``settle`` seconds (default 15) to exit by themselves
   (one exiting non-zero then turns a 0 into its code), then the rest are
   stopped (SIGINT, SIGTERM after a grace period, then SIGKILL);
 * if any other child exits non-zero first, everything is stopped and that
@@ -68,8 +68,11 @@ EXIT_SIGTERM = 128 + signal.SIGTERM
 EXIT_START_FAILED = 127
 
 #: After the awaited node's exit, the others get this long to exit by themselves (then they are
-#: stopped); a node ending at the halt takes well under a second, a loaded machine several.
-SETTLE_S = 10.0
+#: stopped); a node ending at the halt takes well under a second, a loaded machine several. Longer
+#: than a node's exit watchdog (``nodes/exit_watchdog.py``: 8 s after its shutdown hook, which a
+#: world may reach up to 5 s after the coordinator's exit), so a node whose ROS clean-up hangs ends
+#: by itself, with its own status and every thread's stack in the log, before it is killed here.
+SETTLE_S = 15.0
 SIGINT_GRACE_S = 2.0
 SIGTERM_GRACE_S = 1.5
 POLL_INTERVAL_S = 0.02

@@ -98,6 +98,24 @@ def liapq(*args: str, timeout: float = 300, env: dict | None = None) -> subproce
                           timeout=timeout, env=env or ros_env(), cwd=REPO)
 
 
+def graph_log_tail(log: str, lines: int = 12) -> str:
+    """
+    The launcher's own lines and the last ``lines`` lines of every node in a ``liapq launch`` log.
+
+    A failing graph test prints this instead of the log's last characters, which the launcher's
+    and the busiest node's lines fill, so every node's last words are in the report.
+    """
+    by_prefix: dict[str, list[str]] = {}
+    for line in log.splitlines():
+        prefix = line[:line.index("]") + 1] if line.startswith("[") and "]" in line else "(other)"
+        by_prefix.setdefault(prefix, []).append(line)
+    parts = []
+    for prefix, rows in by_prefix.items():
+        keep = rows if prefix == "[launcher]" else rows[-lines:]
+        parts.append(f"--- {prefix}: {len(rows)} lines, the last {len(keep)}:\n" + "\n".join(keep))
+    return "\n".join(parts)
+
+
 def set_args(assignments) -> list[str]:
     out = []
     for a in assignments:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from liapq_ros.cli import main
-from rosgraph_util import CONFIG
+from rosgraph_util import CONFIG, graph_log_tail
 
 pytestmark = pytest.mark.ros
 
@@ -41,7 +41,7 @@ def test_a_graph_in_mode_play_plays_the_episodes_liapq_play_plays(tmp_path, trai
     out = tmp_path / "played"
     result = liapq("launch", "--params-file", POCKET, "--set", "mode=play", "--set", f"tables_dir={trained}",
                    "--set", "deployment_episodes=30", "--set", "seed=4", "--out", str(out), "--json", timeout=300)
-    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.returncode == 0, graph_log_tail(result.stderr)
     played = json.loads((out / "play_summary.json").read_text())
     assert played == expected
     assert json.loads(result.stdout) == expected
@@ -56,7 +56,7 @@ def test_the_world_paces_a_deployed_team_at_step_rate(tmp_path, trained, liapq):
                    "--set", "deployment_episodes=2", "--set", "step_rate=10", "--out", str(out), "--json",
                    timeout=300)
     elapsed = time.monotonic() - started
-    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.returncode == 0, graph_log_tail(result.stderr)
     played = json.loads((out / "play_summary.json").read_text())
     steps = round(played["mean_steps"] * played["successes"]) if played["successes"] == 2 else None
     assert steps is not None and steps >= 10
@@ -78,7 +78,7 @@ def test_a_coordination_scenario_over_ros_is_the_in_process_run(tmp_path, capsys
     local_out, ros_out = tmp_path / "local", tmp_path / "ros"
     local = in_process(capsys, ["train", "--params-file", POCKET, "--out", str(local_out), "--json"])
     result = liapq("launch", "--params-file", POCKET, "--out", str(ros_out), "--json", timeout=300)
-    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.returncode == 0, graph_log_tail(result.stderr)
     ros = json.loads((ros_out / "summary.json").read_text())
     assert local["halted"] and local["verification_trials"] >= 1000 and local["deployment"]["episodes"] == 200
     for key in set(local) - {"wall_s"}:

@@ -41,7 +41,7 @@ def test_a_hang_that_holds_the_gil_is_ended_by_faulthandler_with_status_1():
     # so the Python timer cannot run; faulthandler's own thread ends the process.
     status, err, seconds = run_child("import re\narm_exit_watchdog(0, 0.5)\nre.match(r'(a+)+$', 'a' * 60 + 'b')\n")
     assert status == 1 and seconds < 30
-    assert "Timeout (0:00:05.500000)!" in err
+    assert "Timeout (0:00:04.500000)!" in err   # 0.5 s + GIL_HELD_EXTRA_S
 
 
 def test_a_process_that_exits_by_itself_does_not_wait_for_the_watchdog():
@@ -58,7 +58,7 @@ def test_only_a_process_that_is_a_node_arms_it():
         "this_process_is_a_node()\n"
         "assert arm_if_node_process(4) is not None\n"
         "time.sleep(120)\n")
-    assert status == 4 and "still exiting 10 s after the node ended" in err and seconds < 60
+    assert status == 4 and "still exiting 8 s after the node ended" in err and seconds < 60
 
 
 def test_the_node_executables_declare_their_process_a_node():

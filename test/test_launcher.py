@@ -218,6 +218,21 @@ def test_settle_lets_others_finish_and_reports_their_failure(tmp_path):
     assert time.monotonic() - t0 < 2.5  # settle ends once all have exited
 
 
+def test_default_settle_outlasts_a_hung_nodes_exit_watchdog():
+    """
+    A node whose ROS clean-up hangs ends by its own exit watchdog, not by the launcher.
+
+    The world may reach its shutdown hook up to ``OUTCOME_ACK_S`` after the coordinator's exit
+    (it waits for its last outcomes' acknowledgements), and its watchdog ends it
+    ``EXIT_WATCHDOG_S`` after the hook, printing every thread's stack: the launcher's default
+    ``settle`` must be longer, or it SIGKILLs the node and the stacks are never printed.
+    """
+    from liapq_ros.nodes.exit_watchdog import EXIT_WATCHDOG_S
+    world_source = (REPO_ROOT / 'liapq_ros' / 'nodes' / 'world_node.py').read_text()
+    outcome_ack_s = float(re.search(r'^OUTCOME_ACK_S = ([0-9.]+)$', world_source, re.M).group(1))
+    assert launcher.SETTLE_S > outcome_ack_s + EXIT_WATCHDOG_S
+
+
 def test_killed_by_signal_maps_to_128_plus_n(tmp_path):
     """A waited process killed by SIGKILL yields 137, like a shell."""
     coord = write_script(tmp_path, 'coord', '''

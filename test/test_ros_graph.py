@@ -12,8 +12,8 @@ import time
 import numpy as np
 import pytest
 
-from rosgraph_util import (CONFIG, DEFAULT_FILES, TINY_RUN, file_args, read_summary, read_tables, read_trials_csv,
-                           set_args)
+from rosgraph_util import (CONFIG, DEFAULT_FILES, TINY_RUN, file_args, graph_log_tail, read_summary, read_tables,
+                           read_trials_csv, set_args)
 
 from liapq_ros.core.engine import Engine
 from liapq_ros.core.parameters import parse_set_option
@@ -41,13 +41,13 @@ def default_ros_run(tmp_path_factory):
 
 def test_default_scenario_halts_and_every_node_exits_0(default_ros_run):
     result, out = default_ros_run
-    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.returncode == 0, graph_log_tail(result.stderr)
     summary = read_summary(out)
     assert SUMMARY_KEYS <= set(summary)
     assert summary["halted"] is True and summary["halt_reason"] == "all_start_states_solved"
     assert summary["final_policies_missing"] == []      # V^pi is of the complete final joint policy
     for name in ("world", "robot_0/learner", "robot_1/learner"):
-        assert f"node '{name}' exited with code 0" in result.stderr, result.stderr[-2000:]
+        assert f"node '{name}' exited with code 0" in result.stderr, graph_log_tail(result.stderr)
     assert "coordinator exited with code 0" in result.stderr
     # The printed JSON is the summary file.
     printed = __import__("json").loads(result.stdout.strip().splitlines()[-1])
@@ -130,7 +130,7 @@ def test_every_topic_carries_its_documented_messages(tmp_path, graph_env, liapq)
     try:
         time.sleep(1.0)  # let the recorder be discovered before the graph starts
         result = liapq("launch", "--json", "--out", str(tmp_path), *set_args(TINY_RUN), timeout=300)
-        assert result.returncode == 0, result.stderr[-3000:]
+        assert result.returncode == 0, graph_log_tail(result.stderr)
         recorder.drain()
     finally:
         recorder.close()
@@ -225,7 +225,7 @@ def test_a_robot_parameter_file_changes_that_robot_only(tmp_path, liapq):
     extra = ["max_trials=40", "algorithm=iapq", "deployment_episodes=10"]
     ros_out = tmp_path / "ros"
     result = liapq("launch", "--json", "--out", str(ros_out), *file_args(files), *set_args(extra), timeout=300)
-    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.returncode == 0, graph_log_tail(result.stderr)
     metas = {}
     for robot in (0, 1):
         with np.load(ros_out / f"robot_{robot}_tables.npz", allow_pickle=False) as arrays:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from rosgraph_util import CONFIG, liapq, read_summary, read_trials_csv, require_rclpy
+from rosgraph_util import CONFIG, graph_log_tail, liapq, read_summary, read_trials_csv, require_rclpy
 
 pytestmark = pytest.mark.ros
 
@@ -14,9 +14,9 @@ def test_three_robots_halt_with_liapq_launch_as_with_train(tmp_path):
     scenario = str(CONFIG / "three_robots.yaml")
     ros_out, local_out = tmp_path / "ros", tmp_path / "train"
     launched = liapq("launch", "--params-file", scenario, "--json", "--out", str(ros_out), timeout=400)
-    assert launched.returncode == 0, launched.stderr[-3000:]
+    assert launched.returncode == 0, graph_log_tail(launched.stderr)
     for name in ("world", "robot_0/learner", "robot_1/learner", "robot_2/learner"):
-        assert f"node '{name}' exited with code 0" in launched.stderr, launched.stderr[-2000:]
+        assert f"node '{name}' exited with code 0" in launched.stderr, graph_log_tail(launched.stderr)
     trained = liapq("train", "--params-file", scenario, "--json", "--out", str(local_out), timeout=300)
     assert trained.returncode == 0, trained.stderr
     ros, local = read_summary(ros_out), read_summary(local_out)

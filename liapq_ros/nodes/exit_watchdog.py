@@ -23,10 +23,12 @@ import sys
 import threading
 
 #: Seconds a node process may take to exit after its shutdown hook before the watchdog ends it.
-EXIT_WATCHDOG_S = 10.0
+#: Shorter than the launcher's ``SETTLE_S`` minus a world's wait for its last acknowledgements,
+#: so a hung clean-up ends here, with its status and stacks, before the launcher kills it.
+EXIT_WATCHDOG_S = 8.0
 #: If the hang holds the GIL, the Python timer cannot run: faulthandler's own thread ends the
 #: process (status 1) this many seconds after that.
-GIL_HELD_EXTRA_S = 5.0
+GIL_HELD_EXTRA_S = 4.0
 
 
 _NODE_PROCESS = False
