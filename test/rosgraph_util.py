@@ -100,7 +100,7 @@ def liapq(*args: str, timeout: float = 300, env: dict | None = None) -> subproce
 
 def graph_log_tail(log: str, lines: int = 12) -> str:
     """
-    The launcher's own lines and the last ``lines`` lines of every node in a ``liapq launch`` log.
+    Return the launcher's own lines and the last ``lines`` lines of every node of a ``liapq launch`` log.
 
     A failing graph test prints this instead of the log's last characters, which the launcher's
     and the busiest node's lines fill, so every node's last words are in the report.
