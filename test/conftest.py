@@ -35,6 +35,22 @@ def pytest_configure(config):
     _build_the_matplotlib_font_cache()
 
 
+#: Test files in the order the README's command starts them (``-n 2 --dist loadfile
+#: --no-loadscope-reorder``: two worker processes, each taking a whole file at a time): the
+#: longest first, by wall time (``--durations``, 2026-12-23: test_multihost.py 8 min, mostly
+#: waiting on cut-off hosts; the others 0.5-2.5 min), so no long file starts last and keeps
+#: one worker busy alone at the end. The other files follow in their collection order.
+LONGEST_FIRST = ("test_multihost.py", "test_reliability_crash.py", "test_ros_graph.py", "test_three_robots.py",
+                 "test_reproduce.py", "test_launch_progress.py", "test_foreign_nodes.py", "test_colcon_layout.py",
+                 "test_coordinator_loss.py", "test_parameters_ros.py", "test_deployment_ros.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Put the longest test files first (:data:`LONGEST_FIRST`); a file's own tests keep their order."""
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
 def _build_the_matplotlib_font_cache() -> None:
     """
     Let matplotlib find its fonts now, before any test runs.
