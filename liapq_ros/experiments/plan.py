@@ -241,18 +241,27 @@ def coordination_runs(plan: Plan) -> list[RunSpec]:
 
 
 def estimated_cost(spec: RunSpec) -> float:
-    """Return a rough relative cost, to start the longest runs first (better use of the workers)."""
+    """
+    Return a run's rough cost in CPU-seconds: the longest runs start first, and it gives the time left.
+
+    Medians per kind of run of a full reproduction's times on the 2-core machine (docs/data/runs.csv of
+    2026-12-22, and 2026-12-23's three-robot runs); a run may take a third to three times the median of
+    its kind. ``liapq reproduce``'s "~N min left" is the cost of the runs left, scaled by the pace so far.
+    """
+    states = spec.joint_states
     if spec.group.startswith("coordination"):
-        if spec.num_robots > 2:
-            return 300.0 / (spec.epsilon ** 0.5 if spec.algorithm == "liapq" else 0.5)
-        return (20.0 if spec.algorithm != "liapq" else 3.0 / spec.epsilon ** 0.5) * spec.joint_states / 1000
+        if spec.num_robots > 2:         # the three-robot door: ~185 s at epsilon 0.1, ~440 s at 0.01
+            return 77.0 / spec.epsilon ** 0.38 if spec.algorithm == "liapq" else 250.0
+        if spec.algorithm == "liapq":   # ~7 s (epsilon 0.1), ~17 s (0.01) per 1000 joint states
+            return 3.0 / spec.epsilon ** 0.38 * states / 1000
+        return (67.0 if spec.algorithm == "iapq" else 87.0) * states / 1000     # a trial budget
     if spec.group == "scale":
-        return (spec.max_iterations or 1e6) / 7000.0 * (1.0 if spec.num_robots == 2 else 3.0)
-    if spec.algorithm == "liapq":
-        cost = 5.0 / spec.epsilon ** 0.5 * (3.0 if spec.success_probability < 0.9 else 1.0) * spec.joint_states / 4096
+        return (spec.max_iterations or 1e6) / 1e5 * (2.0 if spec.num_robots == 2 else 17.0)
+    if spec.algorithm == "liapq":       # the paper's grid: ~28 s (p 0.99, epsilon 0.1) to ~270 s (p 0.8, 0.01)
+        cost = 9.8 / spec.epsilon ** 0.45 * (3.5 if spec.success_probability < 0.9 else 1.0) * states / 4096
         if spec.smoothing < 0.1:
             cost *= 5
         return cost
     if spec.algorithm == "apq":
-        return spec.max_iterations / 5000.0
-    return spec.max_trials * 14 / 15000.0 * spec.joint_states / 4096
+        return 24.0 * spec.max_iterations / 1e5
+    return (9.4 if spec.algorithm == "iapq" else 7.7) * spec.max_trials / 1e4 * states / 4096
