@@ -69,10 +69,11 @@ EXIT_START_FAILED = 127
 
 #: After the awaited node's exit, the others get this long to exit by themselves (then they are
 #: stopped); a node ending at the halt takes well under a second, a loaded machine several. Longer
-#: than a node's exit watchdog (``nodes/exit_watchdog.py``: 8 s after its shutdown hook, which a
-#: world may reach up to 5 s after the coordinator's exit), so a node whose ROS clean-up hangs ends
-#: by itself, with its own status and every thread's stack in the log, before it is killed here.
-SETTLE_S = 15.0
+#: than a node's exit watchdog (``nodes/exit_watchdog.py``: 8 s after its shutdown hook, 10.5 s if
+#: the hang holds the GIL; a world may reach its hook up to 5 s after the coordinator's exit), so a
+#: node whose ROS clean-up hangs ends by itself, with its own status and every thread's stack in
+#: the log, before it is killed here.
+SETTLE_S = 18.0
 SIGINT_GRACE_S = 2.0
 SIGTERM_GRACE_S = 1.5
 POLL_INTERVAL_S = 0.02

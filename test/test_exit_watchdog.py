@@ -36,12 +36,23 @@ def test_a_process_that_hangs_on_its_way_out_ends_with_its_status_and_says_where
     assert 'line 5 in cleanup' in err         # the stack says where it hung (the 2 lines above body first)
 
 
-def test_a_hang_that_holds_the_gil_is_ended_by_faulthandler_with_status_1():
-    # A regular expression with catastrophic backtracking runs in C without releasing the GIL,
-    # so the Python timer cannot run; faulthandler's own thread ends the process.
-    status, err, seconds = run_child("import re\narm_exit_watchdog(0, 0.5)\nre.match(r'(a+)+$', 'a' * 60 + 'b')\n")
-    assert status == 1 and seconds < 30
-    assert "Timeout (0:00:04.500000)!" in err   # 0.5 s + GIL_HELD_EXTRA_S
+@pytest.mark.parametrize("given", [0, 6])
+def test_a_hang_that_holds_the_gil_still_ends_with_its_status_and_its_stacks(given):
+    # A regular expression with catastrophic backtracking runs in C without releasing the GIL
+    # (as native ROS clean-up does), so the Python timer cannot run: faulthandler's thread
+    # prints the stacks and the POSIX timer's thread ends the process with its status.
+    status, err, seconds = run_child(f"import re\narm_exit_watchdog({given}, 0.5)\n"
+                                     "def cleanup():\n    re.match(r'(a+)+$', 'a' * 60 + 'b')\ncleanup()\n")
+    assert status == given and seconds < 30
+    assert "Timeout (0:00:02.500000)!" in err   # 0.5 s + GIL_HELD_EXTRA_S
+    assert 'line 6 in cleanup' in err
+
+
+def test_the_native_exit_needs_no_gil():
+    status, err, seconds = run_child("from liapq_ros.nodes.exit_watchdog import exit_natively_after\n"
+                                     "import re\nassert exit_natively_after(9, 0.2)\n"
+                                     "re.match(r'(a+)+$', 'a' * 60 + 'b')\n")
+    assert status == 9 and err == "" and seconds < 30
 
 
 def test_a_process_that_exits_by_itself_does_not_wait_for_the_watchdog():

@@ -224,13 +224,14 @@ def test_default_settle_outlasts_a_hung_nodes_exit_watchdog():
 
     The world may reach its shutdown hook up to ``OUTCOME_ACK_S`` after the coordinator's exit
     (it waits for its last outcomes' acknowledgements), and its watchdog ends it
-    ``EXIT_WATCHDOG_S`` after the hook, printing every thread's stack: the launcher's default
-    ``settle`` must be longer, or it SIGKILLs the node and the stacks are never printed.
+    ``EXIT_WATCHDOG_S`` after the hook, printing every thread's stack (a hang holding the GIL:
+    ``GIL_HELD_EXTRA_S + NATIVE_EXIT_AFTER_DUMP_S`` later): the launcher's default ``settle``
+    must be longer, or it SIGKILLs the node, the stacks are never printed and its status is lost.
     """
-    from liapq_ros.nodes.exit_watchdog import EXIT_WATCHDOG_S
+    from liapq_ros.nodes.exit_watchdog import EXIT_WATCHDOG_S, GIL_HELD_EXTRA_S, NATIVE_EXIT_AFTER_DUMP_S
     world_source = (REPO_ROOT / 'liapq_ros' / 'nodes' / 'world_node.py').read_text()
     outcome_ack_s = float(re.search(r'^OUTCOME_ACK_S = ([0-9.]+)$', world_source, re.M).group(1))
-    assert launcher.SETTLE_S > outcome_ack_s + EXIT_WATCHDOG_S
+    assert launcher.SETTLE_S > outcome_ack_s + EXIT_WATCHDOG_S + GIL_HELD_EXTRA_S + NATIVE_EXIT_AFTER_DUMP_S
 
 
 def test_killed_by_signal_maps_to_128_plus_n(tmp_path):

@@ -17,6 +17,7 @@ returns as before and leaves that program alone.
 
 from __future__ import annotations
 
+import ctypes
 import faulthandler
 import os
 import sys
@@ -26,9 +27,11 @@ import threading
 #: Shorter than the launcher's ``SETTLE_S`` minus a world's wait for its last acknowledgements,
 #: so a hung clean-up ends here, with its status and stacks, before the launcher kills it.
 EXIT_WATCHDOG_S = 8.0
-#: If the hang holds the GIL, the Python timer cannot run: faulthandler's own thread ends the
-#: process (status 1) this many seconds after that.
-GIL_HELD_EXTRA_S = 4.0
+#: If the hang holds the GIL, the Python timer cannot run: faulthandler's own thread prints every
+#: thread's stack this many seconds after that, and a POSIX timer ends the process with its
+#: status :data:`NATIVE_EXIT_AFTER_DUMP_S` later (neither needs the GIL).
+GIL_HELD_EXTRA_S = 2.0
+NATIVE_EXIT_AFTER_DUMP_S = 0.5
 
 
 _NODE_PROCESS = False
@@ -50,9 +53,11 @@ def arm_exit_watchdog(status: int, seconds: float = EXIT_WATCHDOG_S) -> threadin
     End this process with ``status`` in ``seconds`` unless it has exited by then.
 
     At expiry one warning line and every thread's stack go to stderr, then ``os._exit``
-    (nothing left to save). A hang that holds the GIL is ended by faulthandler
-    :data:`GIL_HELD_EXTRA_S` later, with its stacks and status 1. Returns the timer (a
-    daemon thread: it never delays a normal exit).
+    (nothing left to save). A hang that holds the GIL (native ROS clean-up called without
+    releasing it) is seen by faulthandler :data:`GIL_HELD_EXTRA_S` later: it prints the
+    stacks, and a POSIX timer's thread calls ``_exit(status)`` just after (where no such
+    timer can be made, faulthandler ends the process itself, with status 1). Returns the
+    Python timer (a daemon thread: it never delays a normal exit).
     """
     def expire():
         name = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else "node"
@@ -68,8 +73,55 @@ def arm_exit_watchdog(status: int, seconds: float = EXIT_WATCHDOG_S) -> threadin
     timer = threading.Timer(seconds, expire)
     timer.daemon = True
     timer.start()
+    native_exit = exit_natively_after(status, seconds + GIL_HELD_EXTRA_S + NATIVE_EXIT_AFTER_DUMP_S)
     try:
-        faulthandler.dump_traceback_later(seconds + GIL_HELD_EXTRA_S, exit=True, file=sys.stderr)
+        faulthandler.dump_traceback_later(seconds + GIL_HELD_EXTRA_S, exit=not native_exit, file=sys.stderr)
     except (ValueError, OSError, AttributeError, RuntimeError):     # stderr without a file descriptor
         pass
     return timer
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+class _Itimerspec(ctypes.Structure):
+    _fields_ = [("it_interval", _Timespec), ("it_value", _Timespec)]
+
+
+class _Sigevent(ctypes.Structure):
+    """``struct sigevent`` of Linux/glibc (64 bytes) with its ``SIGEV_THREAD`` members."""
+
+    _fields_ = [("sigev_value", ctypes.c_void_p), ("sigev_signo", ctypes.c_int), ("sigev_notify", ctypes.c_int),
+                ("sigev_notify_function", ctypes.c_void_p), ("sigev_notify_attributes", ctypes.c_void_p),
+                ("_pad", ctypes.c_int * 8)]
+
+
+_SIGEV_THREAD = 2
+_CLOCK_MONOTONIC = 1
+
+
+def exit_natively_after(status: int, seconds: float) -> bool:
+    """
+    End this process with ``status`` in ``seconds`` from a thread that never takes the GIL.
+
+    A POSIX timer (``timer_create`` with ``SIGEV_THREAD``) whose notification function is
+    libc's ``_exit`` itself, with ``status`` as its argument: glibc runs it in a thread of its
+    own, so it fires while a native call holds the GIL forever. Nothing is flushed: call it
+    only once everything is written. Returns False (and arms nothing) where this cannot be
+    set up (not Linux/glibc).
+    """
+    if not sys.platform.startswith("linux") or ctypes.sizeof(_Sigevent) != 64:
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        exit_function = ctypes.cast(libc._exit, ctypes.c_void_p).value
+        event = _Sigevent(sigev_value=status, sigev_notify=_SIGEV_THREAD, sigev_notify_function=exit_function)
+        timer_id = ctypes.c_void_p()
+        if libc.timer_create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer_id)) != 0:
+            return False
+        whole = int(seconds)
+        expiry = _Itimerspec(it_value=_Timespec(whole, int((seconds - whole) * 1e9)))
+        return libc.timer_settime(timer_id, 0, ctypes.byref(expiry), None) == 0
+    except (OSError, AttributeError, ValueError):
+        return False

@@ -32,6 +32,8 @@ EXIT_OK, EXIT_ERROR, EXIT_BAD_PARAMETER, EXIT_COORDINATOR_LOST = 0, 1, 2, 3
 EXIT_PEER_LOST = EXIT_COORDINATOR_LOST
 #: The spin loop wakes at least this often, to see a stop request or the node's end.
 SPIN_TIMEOUT_S = 0.1
+#: The executor's own teardown waits at most this long for a spin to end (none is running then).
+EXECUTOR_SHUTDOWN_S = 2.0
 
 
 def guarded(node: Node, callback: Callable) -> Callable:
@@ -105,6 +107,7 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
     default_discovery_range()
     default_fastdds_profile()
     node = None
+    executor = None
     code = EXIT_OK
     try:
         precheck_parameter_files(argv)
@@ -151,6 +154,12 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
                 print(f"error while shutting down: {exc}", file=sys.stderr, flush=True)
                 code = code or EXIT_ERROR
             arm_if_node_process(code)               # everything is written: ROS clean-up may not hang the exit
+            if executor is not None:
+                # Tear the executor's callbacks down while every entity is still alive: left to
+                # the executor's destructor (after destroy_node), it finalizes the QoS event
+                # handlers from inside its own teardown, holding the GIL, which hung a world's
+                # exit once on the CI machine (rclpy/event_handler.py __exit__).
+                executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN_S)
             node.destroy_node()
         rclpy.try_shutdown()
     return code
