@@ -40,6 +40,19 @@ def test_the_default_localhost_range_runs_over_udp_on_the_loopback(clean_env):
     assert "SHM" not in profile
 
 
+def test_writers_heartbeat_every_2_ms_across_machines_and_every_100_ms_on_one():
+    import xml.etree.ElementTree as ElementTree
+
+    def heartbeat_ns(profile: str) -> int:
+        ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+        period = ElementTree.fromstring(profile).find("p:data_writer/p:times/p:heartbeatPeriod", ns)
+        return int(period.find("p:sec", ns).text) * 10**9 + int(period.find("p:nanosec", ns).text)
+
+    assert heartbeat_ns(dds.FASTDDS_PROFILE) == 2_000_000
+    assert heartbeat_ns(dds.FASTDDS_LOCALHOST_PROFILE) == 100_000_000
+    assert "<nackResponseDelay><sec>0</sec><nanosec>0</nanosec></nackResponseDelay>" in dds.FASTDDS_LOCALHOST_PROFILE
+
+
 def test_a_users_localhost_is_kept_in_meaning_and_subnet_or_static_peers_as_they_are(clean_env):
     clean_env.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "localhost")
     assert _set_up() == ("SYSTEM_DEFAULT", dds.FASTDDS_LOCALHOST_PROFILE)

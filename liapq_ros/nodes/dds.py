@@ -23,8 +23,13 @@ def default_discovery_range() -> None:
 #: loss on every link of a graph spread over hosts the defaults made 1.2 steps/s instead
 #: of ~350 (issue 14). A heartbeat every 2 ms, answered at once, repairs within a few ms
 #: (benchmarks/bench_multihost.py, docs/multi_machine.md). A writer heartbeats only while
-#: a reader has not acknowledged everything; on one host it costs nothing measurable.
+#: a reader has not acknowledged everything.
 HEARTBEAT_PERIOD_NS = 2_000_000
+#: The same on one machine (the loopback, where a message is lost only when a socket's
+#: buffer overflows): a 2 ms heartbeat made the graph's lock step 10-15% slower there (the
+#: writers' event threads rearm it at every write; docs/benchmarks.md), 100 ms costs nothing
+#: measurable and still repairs a loss ten times sooner than the protocol's own resend (1 s).
+LOCALHOST_HEARTBEAT_PERIOD_NS = 100_000_000
 
 
 def _duration(ns: int) -> str:
@@ -44,7 +49,9 @@ def fastdds_profile(heartbeat_period_ns: int | None = HEARTBEAT_PERIOD_NS, local
     after 5 s (default 20 s). A node that misses the first announcements of a peer (it
     happens on a loaded machine) then finds it within 0.5 s, not 3 s; the endpoints of a
     killed process leave the matched counts after 5 s. Every data writer and reader
-    repairs losses fast (:data:`HEARTBEAT_PERIOD_NS`, answered without delay).
+    repairs losses fast: a heartbeat every ``heartbeat_period_ns``, answered without delay
+    (the nodes: :data:`HEARTBEAT_PERIOD_NS` across machines, :data:`LOCALHOST_HEARTBEAT_PERIOD_NS`
+    on one).
 
     The only transport is UDPv4: not Fast DDS's shared memory, which it would otherwise use
     between the processes of one machine (:func:`default_fastdds_profile` says why).
@@ -102,7 +109,7 @@ def fastdds_profile(heartbeat_period_ns: int | None = HEARTBEAT_PERIOD_NS, local
 
 #: What :func:`default_fastdds_profile` gives the nodes: beyond this machine, and on it.
 FASTDDS_PROFILE = fastdds_profile()
-FASTDDS_LOCALHOST_PROFILE = fastdds_profile(localhost_udp=True)
+FASTDDS_LOCALHOST_PROFILE = fastdds_profile(LOCALHOST_HEARTBEAT_PERIOD_NS, localhost_udp=True)
 
 
 def default_fastdds_profile() -> None:

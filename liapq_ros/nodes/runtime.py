@@ -56,7 +56,27 @@ def guarded(node: Node, callback: Callable) -> Callable:
 
 
 class GuardedNode(Node):
-    """A node whose subscription and timer callbacks are :func:`guarded`."""
+    """
+    A node whose subscription and timer callbacks are :func:`guarded`, and whose ``done`` ends the spin.
+
+    Setting ``done`` to True in a callback stops :func:`run_node`'s spin right after that
+    callback: no further callback runs.
+    """
+
+    _done = False
+    _spin_future = None         # the future run_node's current spin waits for
+
+    @property
+    def done(self) -> bool:
+        """Tell whether the node has finished (run_node then stops spinning and shuts it down)."""
+        return self._done
+
+    @done.setter
+    def done(self, value: bool) -> None:
+        self._done = value
+        future = self._spin_future
+        if value and future is not None and not future.done():
+            future.set_result(True)
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
         return super().create_subscription(msg_type, topic, guarded(self, callback), qos_profile, **kwargs)
@@ -99,6 +119,7 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
     from rclpy.executors import ExternalShutdownException
     from rclpy.experimental import EventsExecutor
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    from rclpy.task import Future
 
     argv = list(sys.argv if argv is None else argv)
     from ..usage import help_requested, print_node_help
@@ -124,12 +145,16 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
             node.get_logger().warning(note)
         # The events executor turns a lock-step round around 2-4 times faster than the
         # SingleThreadedExecutor here (benchmarks/bench_ros_lockstep_baseline.py). It must
-        # always be spun with a finite timeout: without one it cannot be interrupted.
+        # always be spun with a finite timeout: without one it cannot be interrupted. Each
+        # spin runs callbacks in C++ for up to SPIN_TIMEOUT_S (one spin_once per callback,
+        # back in Python between them, made the graph's rounds ~8% slower) and ends early
+        # when a callback sets node.done (it completes the future of the spin).
         executor = EventsExecutor()
         executor.add_node(node)
         while rclpy.ok() and not node.done and not stop_requested:
+            node._spin_future = Future()
             try:
-                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+                executor.spin_until_future_complete(node._spin_future, timeout_sec=SPIN_TIMEOUT_S)
             except Exception:
                 if rclpy.ok():
                     raise
