@@ -147,7 +147,7 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
         # SingleThreadedExecutor here (benchmarks/bench_ros_lockstep_baseline.py). It must
         # always be spun with a finite timeout: without one it cannot be interrupted. Each
         # spin runs callbacks in C++ for up to SPIN_TIMEOUT_S (one spin_once per callback,
-        # back in Python between them, made the graph's rounds ~8% slower) and ends early
+        # back in Python between them, made the graph's rounds ~10% slower) and ends early
         # when a callback sets node.done (it completes the future of the spin).
         executor = EventsExecutor()
         executor.add_node(node)
@@ -184,7 +184,10 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
                 # the executor's destructor (after destroy_node), it finalizes the QoS event
                 # handlers from inside its own teardown, holding the GIL, which hung a world's
                 # exit once on the CI machine (rclpy/event_handler.py __exit__).
-                executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN_S)
+                try:
+                    executor.shutdown(timeout_sec=EXECUTOR_SHUTDOWN_S)
+                except Exception as exc:  # noqa: BLE001 - clean-up only: say it, destroy the node anyway
+                    print(f"error while shutting the executor down: {exc}", file=sys.stderr, flush=True)
             node.destroy_node()
         rclpy.try_shutdown()
     return code
