@@ -32,13 +32,20 @@ Scenarios (seed 1 everywhere, the paper's parameters otherwise):
 * ``paper_p08_liapq``: p = 0.8, LIAPQ, 2000 trials
 * ``three_6x6_liapq``: 6 x 6, robots (0,0)->(5,3), (5,0)->(0,3), (0,5)->(5,5), LIAPQ, 300 trials
 
-These five run LIAPQ as the paper has it (``labeling = paper``, no verification trials), so
-their hashes are those of the runs before the default rule changed. The default rule
-(Bellman-error labeling with backups, verification trials before the halt):
+These five run LIAPQ as the paper has it (``labeling = paper``, no verification trials,
+``coordination = adaptive_play``), so their hashes are those of the runs before the default
+rule changed. The default stopping rule (Bellman-error labeling with backups, verification
+trials before the halt) with the paper's adaptive play (the default until 2026-12-24):
 
 * ``paper_liapq_default``: the paper scenario at p = 0.99, 3000 trials
 * ``corridor_liapq_default``: config/corridor.yaml's game (7 x 3, one-cell corridor), 6000 trials
 * ``three_6x6_liapq_default``: the three-robot game above, 300 trials
+
+The defaults (``coordination = team``, core/team_learner.py):
+
+* ``paper_liapq_team``: the paper scenario, 3000 trials; ``paper_iapq_team``: IAPQ, 500 trials
+* ``corridor_liapq_team``: the corridor, 3000 trials
+* ``three_6x6_liapq_team``: the three-robot game, 300 trials
 """
 
 from __future__ import annotations
@@ -67,13 +74,15 @@ PAPER_GOALS = ((7, 4), (0, 4))
 QUICK_TRIALS = {"paper_apq": 50}
 
 
-#: The paper's rule: Definition 1 alone, the halt at Definition 3.
-PAPER_RULE = {"labeling": "paper", "verification_trials": 0}
+#: The paper's rule: Definition 1 alone, the halt at Definition 3, the paper's adaptive play.
+PAPER_RULE = {"labeling": "paper", "verification_trials": 0, "coordination": "adaptive_play"}
 #: The default rule (core/learner.py, core/referee.py): the schema's defaults.
 #: (``if name in SPECS``: bench_core's child imports this module beside an older engine for
 #: :func:`fingerprint` alone, whose schema may lack a parameter.)
-DEFAULT_RULE = {name: SPECS[name].default for name in ("labeling", "verification_trials", "verification_value_check")
-                if name in SPECS}
+RULE_PARAMETERS = ("labeling", "verification_trials", "verification_value_check", "coordination")
+DEFAULT_RULE = {name: SPECS[name].default for name in RULE_PARAMETERS if name in SPECS}
+#: The default stopping rule with the paper's adaptive play (the default before 2026-12-24).
+ADAPTIVE_PLAY_RULE = dict(DEFAULT_RULE, coordination="adaptive_play")
 
 
 def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int, dict]]:
@@ -89,9 +98,13 @@ def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int, dict]]
         "paper_apq": (paper, "apq", 500, PAPER_RULE),
         "paper_p08_liapq": (paper_08, "liapq", 2000, PAPER_RULE),
         "three_6x6_liapq": (three, "liapq", 300, PAPER_RULE),
-        "paper_liapq_default": (paper, "liapq", 3000, DEFAULT_RULE),
-        "corridor_liapq_default": (corridor, "liapq", 6000, DEFAULT_RULE),
-        "three_6x6_liapq_default": (three, "liapq", 300, DEFAULT_RULE),
+        "paper_liapq_default": (paper, "liapq", 3000, ADAPTIVE_PLAY_RULE),
+        "corridor_liapq_default": (corridor, "liapq", 6000, ADAPTIVE_PLAY_RULE),
+        "three_6x6_liapq_default": (three, "liapq", 300, ADAPTIVE_PLAY_RULE),
+        "paper_liapq_team": (paper, "liapq", 3000, DEFAULT_RULE),
+        "paper_iapq_team": (paper, "iapq", 500, DEFAULT_RULE),
+        "corridor_liapq_team": (corridor, "liapq", 3000, DEFAULT_RULE),
+        "three_6x6_liapq_team": (three, "liapq", 300, DEFAULT_RULE),
     }
     if not quick:
         return full
@@ -101,8 +114,9 @@ def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int, dict]]
 
 def make_engine(game: GridGame, algorithm: str, trials: int, rule: dict, seed: int = 1) -> Engine:
     """Return the engine of one scenario (no deployment episodes: the fingerprint is of learning)."""
+    extra = {"coordination": rule["coordination"]} if "coordination" in rule else {}
     learners = tuple(LearnerConfig(j, algorithm=algorithm, seed=seed, labeling=rule["labeling"],
-                                   verification_value_check=rule.get("verification_value_check", False))
+                                   verification_value_check=rule.get("verification_value_check", False), **extra)
                      for j in range(game.num_robots))
     return Engine(RunConfig(game, learners, world_seed=seed, budget=Budget(max_trials=trials),
                             verification_trials=rule["verification_trials"], deployment_episodes=0))

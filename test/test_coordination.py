@@ -28,6 +28,8 @@ from rosgraph_util import CONFIG
 
 E, W, N, S = 0, 1, 2, 3
 S1, S2, S3, TERMINAL = 1, 2, 3, 4
+#: The hand-made cases here are of the paper's learners (test_team_coordination.py: the team's)
+PAPER_PLAY = "adaptive_play"
 
 
 def chain_game() -> GridGame:
@@ -36,7 +38,7 @@ def chain_game() -> GridGame:
 
 
 def chain_learner(labeling: str):
-    config = LearnerConfig(robot_index=0, algorithm="liapq", epsilon=0.1, labeling=labeling)
+    config = LearnerConfig(robot_index=0, algorithm="liapq", epsilon=0.1, labeling=labeling, coordination=PAPER_PLAY)
     return make_learner(chain_game(), config)
 
 
@@ -181,7 +183,8 @@ def deadlocked_team():
     """
     game = door_game()
     s0 = game.start_state
-    team = [make_learner(game, LearnerConfig(robot_index=j, algorithm="liapq")) for j in range(2)]
+    team = [make_learner(game, LearnerConfig(robot_index=j, algorithm="liapq", coordination=PAPER_PLAY))
+            for j in range(2)]
     for _ in range(10):      # both stepped towards the door at once and collided
         for learner in team:
             learner.observe(s0, game.encode_action([E, W]), -0.3, s0)
@@ -450,7 +453,7 @@ def test_a_learner_view_names_what_decides_its_label():
 # Whole runs on the pocket game: the paper's rule and the default one
 # --------------------------------------------------------------------------------------
 def test_the_paper_rule_certifies_a_pocket_team_that_never_arrives():
-    engine = pocket_run(3, labeling="paper", verification_trials=0, deployment_episodes=0)
+    engine = pocket_run(3, labeling="paper", verification_trials=0, deployment_episodes=0, coordination=PAPER_PLAY)
     result = engine.run()
     assert result.summary.halted
     assert result.summary.reach_probability_pi < 0.01          # the frozen team never gets through
@@ -551,7 +554,7 @@ def test_trace_shows_where_a_team_of_the_paper_rule_loops(tmp_path, cli):
     out_dir = tmp_path / "paper"
     status, _, _ = cli(["train", "--params-file", POCKET, "--set", "seed=3", "--set", "labeling=paper",
                         "--set", "verification_trials=0", "--set", "deployment_episodes=0",
-                        "--out", str(out_dir)])
+                        "--set", f"coordination={PAPER_PLAY}", "--out", str(out_dir)])
     assert status == 0
     status, out, _ = cli(["trace", "--params-file", POCKET, "--tables", str(out_dir), "--json"])
     trace = json.loads(out)

@@ -28,7 +28,7 @@ def chain_game(p: float = 1.0) -> GridGame:
 
 def liapq(game=None, **kwargs) -> LabeledAdaptivePlayQLearner:
     config = dict(robot_index=0, algorithm="liapq", epsilon=0.1, delta=0.15, smoothing=0.1,
-                  memory=10, sample_size=5)
+                  memory=10, sample_size=5, coordination="adaptive_play")
     config.update(kwargs)
     learner = make_learner(game or chain_game(), LearnerConfig(**config))
     assert isinstance(learner, LabeledAdaptivePlayQLearner)
@@ -329,7 +329,7 @@ def test_summary_cache_is_invalidated_by_a_new_observation():
 
 def test_unlabeled_learners_never_label():
     game = chain_game()
-    agent = make_learner(game, LearnerConfig(robot_index=0, algorithm="iapq"))
+    agent = make_learner(game, LearnerConfig(robot_index=0, algorithm="iapq", coordination="adaptive_play"))
     for _ in range(50):
         agent.observe(S3, EW, -0.04, TERMINAL)
     agent.stats.trial_states = [S3, TERMINAL]

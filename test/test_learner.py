@@ -31,7 +31,9 @@ def corridor_game() -> GridGame:
 
 
 def learner(algorithm="iapq", robot=0, game=None, **kwargs):
+    """Return one of the paper's learners: coordination adaptive_play (test_team_coordination.py: the team's)."""
     game = game or corridor_game()
+    kwargs.setdefault("coordination", "adaptive_play")
     return make_learner(game, LearnerConfig(robot_index=robot, algorithm=algorithm, learning_rate=0.5,
                                             learning_rate_decay=2.0, **kwargs))
 

@@ -95,7 +95,7 @@ def learner_view(learner, state: int) -> dict:
         summary = learner.summary(state)
         view.update({
             "new_successor_probability": ([1.0] * len(ACTION_NAMES) if record is None
-                                          else record.new_successor_probability.tolist()),
+                                          else _own_row(learner, record.new_successor_probability)),
             "upper": upper.tolist(), "lower": lower.tolist(),
             "labeling": learner.config.labeling, "bound_test": bool(summary.converged),
             "bellman_error": float(learner.bellman_error(state)),
@@ -105,7 +105,19 @@ def learner_view(learner, state: int) -> dict:
             "tr_successors": [[list(c) for c in game.decode_state(s)] for s in summary.successors],
             "solved": state in learner.solved, "solved_after_trial": learner.solved_at.get(state),
         })
+    if getattr(learner, "team", False):
+        # coordination = team: the joint action the convention picks, every robot's Pr_k(Z)
+        pr = (np.ones((game.num_robots, len(ACTION_NAMES))) if record is None
+              else record.new_successor_probability)
+        view["team"] = {"joint_action": "".join(ACTION_NAMES[a]
+                                                for a in game.decode_action(learner.conventional_action(state))),
+                        "new_successor_probability_by_robot": pr.tolist()}
     return view
+
+
+def _own_row(learner, pr: np.ndarray) -> list[float]:
+    """Robot j's Pr_j(Z | s, a_j): the array itself, or its row when it holds every robot's (team)."""
+    return (pr[learner.robot] if pr.ndim == 2 else pr).tolist()
 
 
 def _others_names(other_action: int, count: int) -> str:
@@ -119,11 +131,14 @@ def _others_names(other_action: int, count: int) -> str:
 
 def format_view(view: dict) -> str:
     """Format a learner's view of one state as a few text lines (``liapq trace``)."""
-    lines = [f"  robot {view['robot']}: greedy {view['greedy_action']}, U(Pi_hat, a) = "
-             + _vector(view["utilities"])]
+    utility = "U(a) = max over a_-j of the team's Q" if "team" in view else "U(Pi_hat, a)"
+    lines = [f"  robot {view['robot']}: greedy {view['greedy_action']}, {utility} = " + _vector(view["utilities"])]
     if not view["known"]:
         lines.append("    never learned in: relaxation values")
         return "\n".join(lines)
+    if "team" in view:
+        lines.append(f"    team: the convention's joint action {view['team']['joint_action']}; Pr_k(Z) by robot: "
+                     + " ".join(_vector(row) for row in view["team"]["new_successor_probability_by_robot"]))
     lines.append("    history H_j(s) (oldest first): " + " ".join(view["history"]))
     lines.append("    Pi_hat: " + ", ".join(f"{a} {p:.2f}" for a, p in view["pi_hat"].items()))
     q = np.asarray(view["q"])

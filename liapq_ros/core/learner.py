@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
 
 import numpy as np
 
@@ -46,9 +45,11 @@ from .draws import NumpyDraws, draws_for
 from .game import NUM_ACTIONS, GridGame
 from .protocol import NO_ACTION, NO_STATE, ActionReply, StepObservation, TrialKind, TrialReport
 from .reachable import ReachableStates
-from .relaxation import learn_relaxation, solve_relaxation
+from .records import LabelingSummary, StateRecord
+from .relaxation import relaxation_of
+from .team_learner import TeamCoordination, TeamLabeling
 from .schedules import SearchThenConverge
-from .schema import ALGORITHMS, LABELINGS, RELAXATIONS, SPECS  # noqa: F401 - the choices, named by the schema
+from .schema import ALGORITHMS, COORDINATIONS, LABELINGS, RELAXATIONS, SPECS  # noqa: F401 - the choices
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,7 @@ class LearnerConfig:
     relaxation_episodes: int = 2000
     seed: int = 0
     labeling: str = "bellman"         # LIAPQ's Converged(s): bellman | bellman_q | paper (LABELINGS)
+    coordination: str = "team"        # team | adaptive_play (the paper) (COORDINATIONS, core/team_learner.py)
     verification_value_check: bool = True   # also test the frozen team's returns against V_j(s0)
 
     def validate(self, num_robots: int) -> None:
@@ -87,39 +89,6 @@ class LearnerConfig:
                 SPECS[name].coerce(getattr(self, name))
         if self.sample_size > self.memory:
             raise ParameterError("sample_size", f"must be at most memory={self.memory}, got {self.sample_size}")
-
-
-#: Pr_j(Z | s, a_j) of a new record (copied: ``np.ones`` costs more than a copy).
-_ONES = np.ones(NUM_ACTIONS)
-
-
-class StateRecord:
-    """Everything agent j has learned in one joint state s."""
-
-    __slots__ = ("q", "updates", "total_updates", "history", "new_successor_probability", "transitions",
-                 "reward_sums", "summary", "utilities", "greedy_successors")
-
-    def __init__(self, initial_q: np.ndarray, memory: int):
-        self.q = initial_q.copy()                                   # Q_j(s, a_j, a_-j)
-        self.updates = np.zeros(initial_q.shape, dtype=np.int64)    # n(s, a)
-        self.total_updates = 0
-        self.history = OpponentHistory(memory, initial_q.shape[1])  # H_j(s)
-        self.new_successor_probability = _ONES.copy()               # Pr_j(Z | s, a_j), all 1
-        # transitions[a_j][s'][a_-j] = how often s -> s' followed the joint action (a_j, a_-j);
-        # with ``updates`` and ``reward_sums`` it is the learner's empirical model of s.
-        self.transitions: list[dict[int, dict[int, int]]] = [{} for _ in range(NUM_ACTIONS)]
-        self.reward_sums = np.zeros(initial_q.shape)                 # sum of r_j after (a_j, a_-j)
-        self.summary: "LabelingSummary | None" = None               # cache, reset on change
-        self.utilities: list[float] | None = None                   # cache of U_j(Pi_hat(s), .), reset on change
-        self.greedy_successors: tuple[int, tuple[int, ...]] | None = None  # cache: (BR_j, Tr-successors)
-
-
-class LabelingSummary(NamedTuple):
-    """What Definition 1 needs of one state, cached until the state changes."""
-
-    greedy_action: int
-    converged: bool
-    successors: tuple[int, ...]     # s' with Tr(s, BR_j, s', delta) = 1
 
 
 @dataclass
@@ -144,6 +113,7 @@ class AdaptivePlayQLearner:
     """
 
     labeled = False
+    team = False
 
     def __init__(self, game: GridGame, config: LearnerConfig, relaxation_q: np.ndarray | None = None):
         config.validate(game.num_robots)
@@ -210,6 +180,17 @@ class AdaptivePlayQLearner:
 
     def initial_q(self, state: int) -> np.ndarray:
         return self._initial_rows[self.own_cell(state)]
+
+    def empty_record(self, q: np.ndarray) -> StateRecord:
+        """Return a new record holding ``q`` (restoring tables)."""
+        return StateRecord(q, self._memory)
+
+    def _restored(self) -> None:
+        """Rebuild what the tables do not save, after they were restored (nothing here)."""
+
+    def reward_of(self, rewards) -> float:
+        """Return the reward this learner learns from, of the world's rewards of every robot: r_j."""
+        return rewards[self.robot]
 
     def q_values(self, state: int) -> np.ndarray:
         record = self.records.get(state)
@@ -357,7 +338,7 @@ class AdaptivePlayQLearner:
             if self.verification_returns:             # a learning trial ends the verification run
                 self.verification_returns, self._verification_visited = [], {}
         if observation.joint_action != NO_ACTION:     # observation.has_transition
-            self.observe(observation.state, observation.joint_action, observation.rewards[self.robot], state)
+            self.observe(observation.state, observation.joint_action, self.reward_of(observation.rewards), state)
             stats.trial_steps += 1
             stats.trial_states.append(state)
         if observation.trial_end:
@@ -384,7 +365,8 @@ class AdaptivePlayQLearner:
             self._verification_transitions = []
         if observation.joint_action != NO_ACTION:
             self._verification_transitions.append(
-                (observation.state, observation.joint_action, observation.rewards[self.robot], observation.next_state))
+                (observation.state, observation.joint_action, self.reward_of(observation.rewards),
+                 observation.next_state))
             stats.trial_states.append(observation.next_state)
             if deployed:
                 self._record_history(observation.state, observation.joint_action)
@@ -960,15 +942,23 @@ def _frequent_count(length: int, num_other_actions: int, threshold: float) -> in
 
 def compute_relaxation(game: GridGame, config: LearnerConfig) -> np.ndarray:
     """Q*_j by value iteration (known model) or by Q-learning on MDP_j (unknown model)."""
-    if config.relaxation == "q_learning":
-        rng = np.random.default_rng([config.seed, 2, config.robot_index])
-        return learn_relaxation(game, config.robot_index, rng, episodes=config.relaxation_episodes)
-    return solve_relaxation(game, config.robot_index)
+    return relaxation_of(game, config.robot_index, config)
+
+
+class TeamAdaptivePlayQLearner(TeamCoordination, AdaptivePlayQLearner):
+    """IAPQ (or APQ) with ``coordination = team``: team Q-learning with the convention, no labeling."""
+
+
+class TeamLabeledLearner(TeamLabeling, TeamCoordination, LabeledAdaptivePlayQLearner):
+    """LIAPQ with ``coordination = team``: Definition 1 for every robot's part of the team's choice, alike in all."""
 
 
 def make_learner(game: GridGame, config: LearnerConfig,
                  relaxation_q: np.ndarray | None = None) -> AdaptivePlayQLearner:
-    """Return a learner of the class for ``config.algorithm``."""
+    """Return a learner of the class for ``config.algorithm`` and ``config.coordination``."""
     config.validate(game.num_robots)
-    cls = LabeledAdaptivePlayQLearner if config.algorithm == "liapq" else AdaptivePlayQLearner
+    if config.coordination == "team":
+        cls = TeamLabeledLearner if config.algorithm == "liapq" else TeamAdaptivePlayQLearner
+    else:
+        cls = LabeledAdaptivePlayQLearner if config.algorithm == "liapq" else AdaptivePlayQLearner
     return cls(game, config, relaxation_q)

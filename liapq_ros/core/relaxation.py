@@ -78,3 +78,17 @@ def learn_relaxation(game: GridGame, robot: int, rng: np.random.Generator, episo
                 break
     q[goal] = 0.0
     return q
+
+
+def relaxation_of(game: GridGame, robot: int, config) -> np.ndarray:
+    """
+    Q*_k of robot ``robot`` as a learner with ``config`` finds it (``config.relaxation``).
+
+    Value iteration on the known model, or Q-learning on MDP_k with the generator stream
+    ``[seed, 2, robot]``, ``config.relaxation_episodes`` episodes: the same values in every
+    learner that computes robot k's relaxation.
+    """
+    if config.relaxation == "q_learning":
+        rng = np.random.default_rng([config.seed, 2, robot])
+        return learn_relaxation(game, robot, rng, episodes=config.relaxation_episodes)
+    return solve_relaxation(game, robot)

@@ -23,6 +23,10 @@ RELAXATIONS = ("value_iteration", "q_learning")
 #: backups to the paper's bound test; ``bellman_q`` tests the Bellman error of every observed
 #: Q-value, not only of the state's value; ``paper`` is the paper's test alone (core/learner.py).
 LABELINGS = ("bellman", "bellman_q", "paper")
+#: How the learners coordinate: ``adaptive_play`` is the paper's (robot j learns its own reward and
+#: best-responds to its adaptive-play beliefs); ``team`` has every learner learn the team's Q over
+#: joint actions and play its part of the joint action a shared convention picks (core/team_learner.py).
+COORDINATIONS = ("team", "adaptive_play")
 #: What a run does: ``train`` learns; ``play`` deploys saved tables (SPEC section 6).
 MODES = ("train", "play")
 
@@ -159,6 +163,11 @@ SCHEMA: tuple[ParameterSpec, ...] = (
                   "LRTDP's Bellman-error test of the state's value and backups on the learner's own experience), "
                   "bellman_q (the same test on every Q-value the learner has observed) or paper (the paper's "
                   "bound test alone)", (LEARNER,), choices=LABELINGS),
+    ParameterSpec("coordination", "string", "team", "How the robots coordinate: team (every learner learns the "
+                  "team's mean reward over joint actions, all of them the same table, and plays its part of the joint "
+                  "action a shared convention picks: the lowest joint index among the best) or adaptive_play (the "
+                  "paper: each learns its own reward and best-responds to its adaptive-play beliefs)", (LEARNER,),
+                  choices=COORDINATIONS),
     ParameterSpec("verification_value_check", "bool", True, "LIAPQ: a verification run also fails when this "
                   "robot's mean discounted return over the frozen verification trials is more than eps/2 (and 2 "
                   "standard errors) below its V_j(s0), after 20 of them (false: arriving is enough)", (LEARNER,)),

@@ -24,7 +24,7 @@ from typing import Any, BinaryIO, Callable
 import numpy as np
 
 from .errors import OutputWriteError
-from .learner import AdaptivePlayQLearner, LabeledAdaptivePlayQLearner, LearnerConfig, StateRecord
+from .learner import AdaptivePlayQLearner, LabeledAdaptivePlayQLearner, LearnerConfig
 
 #: 2: transition counts and reward sums (the empirical model), solved_at.
 FORMAT_VERSION = 2
@@ -39,7 +39,7 @@ def learner_arrays(learner: AdaptivePlayQLearner, extra_meta: dict | None = None
     q = np.empty(shape)
     updates = np.empty(shape, dtype=np.int64)
     history = np.full((len(states), memory), -1, dtype=np.int64)
-    pr = np.empty((len(states), shape[1]))
+    pr = np.empty((len(states), *learner.empty_record(learner._initial_rows[0]).new_successor_probability.shape))
     reward_sums = np.empty(shape)
     transitions = []
     for i, record in enumerate(records):
@@ -147,6 +147,17 @@ def load_checkpoint(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
     return arrays, meta
 
 
+def saved_config(meta: dict) -> LearnerConfig:
+    """
+    Return the :class:`LearnerConfig` a table file was saved with (``TypeError`` if it does not fit).
+
+    Files from before ``coordination`` existed were learned with the paper's adaptive play.
+    """
+    config = dict(meta["config"])
+    config.setdefault("coordination", "adaptive_play")
+    return LearnerConfig(**config)
+
+
 _ARRAY_NAMES = ("states", "q", "updates", "history", "new_successor_probability", "transitions", "reward_sums",
                 "solved", "solved_at", "relaxation_q")
 
@@ -163,7 +174,7 @@ def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
     """
     arrays, meta = load_checkpoint(path)
     try:
-        saved = LearnerConfig(**meta["config"])
+        saved = saved_config(meta)
     except TypeError as exc:
         raise ValueError(f"{path}: the saved configuration does not fit this version ({exc})") from None
     if saved != learner.config:
@@ -175,10 +186,9 @@ def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
                          f"{arrays['relaxation_q'].shape}; this learner has {expected_rows}, "
                          f"{learner.relaxation_q.shape})")
     learner.records.clear()
-    memory = learner.config.memory
     states = arrays["states"]
     for i, state in enumerate(states.tolist()):
-        record = StateRecord(arrays["q"][i], memory)
+        record = learner.empty_record(arrays["q"][i])
         record.updates[...] = arrays["updates"][i]
         record.total_updates = int(record.updates.sum())
         for other in arrays["history"][i].tolist():
@@ -189,6 +199,7 @@ def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
         learner.records[state] = record
     for i, own, nxt, other, count in arrays["transitions"].tolist():
         learner.records[int(states[i])].transitions[own].setdefault(nxt, {})[other] = count
+    learner._restored()
     if isinstance(learner, LabeledAdaptivePlayQLearner):
         learner.solved = set(arrays["solved"].tolist())
         learner.solved_at = dict(zip(arrays["solved"].tolist(), arrays["solved_at"].tolist()))
@@ -215,7 +226,7 @@ def load_learner(game, path: str | Path) -> AdaptivePlayQLearner:
         raise ValueError(f"{path}: learned on another game ({saved_game}), not on this one "
                          f"({game_description(game)})")
     try:
-        config = LearnerConfig(**meta["config"])
+        config = saved_config(meta)
         learner = make_learner(game, config)
     except (TypeError, ValueError) as exc:      # ParameterError is a ValueError
         raise ValueError(f"{path}: the saved configuration does not fit this game ({exc})") from None

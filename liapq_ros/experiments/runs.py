@@ -83,6 +83,7 @@ class RunSpec:
     checkpoints_per_decade: int = 12  # log-spaced V^pi(s0) checkpoints (0: final evaluation only)
     first_checkpoint: int = 10
     labeling: str = LearnerConfig.labeling    # LIAPQ's Converged(s): bellman | bellman_q | paper
+    coordination: str = LearnerConfig.coordination   # team | adaptive_play
     verification_trials: int = DEFAULT_VERIFICATION_TRIALS   # 0: the paper's halt
     verification_value_check: bool = LearnerConfig.verification_value_check   # the learners' value check
     deployment_episodes: int = DEFAULT_DEPLOYMENT_EPISODES
@@ -100,7 +101,7 @@ class RunSpec:
             smoothing=self.smoothing, learning_rate=self.learning_rate,
             learning_rate_decay=self.learning_rate_decay, exploration=self.exploration,
             memory=self.memory, sample_size=self.sample_size, seed=self.seed, labeling=self.labeling,
-            verification_value_check=self.verification_value_check)
+            verification_value_check=self.verification_value_check, coordination=self.coordination)
             for j in range(num_robots))
 
     def run_config(self) -> RunConfig:

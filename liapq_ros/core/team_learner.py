@@ -1,0 +1,321 @@
+"""
+Team coordination (``coordination = team``): every learner learns the team's Q over joint actions.
+
+With ``coordination = adaptive_play`` (the paper) robot j learns Q_j(s, a_j, a_-j) of its
+own reward and best-responds to its adaptive-play beliefs about the others. Where the
+robots must coordinate (a corridor, a door) that leaves two learners whose beliefs make
+them wait for each other: each robot's best response is right against what it believes,
+the team never arrives, and the paper's labeling certifies it (docs/coordination.md).
+
+Here every learner learns the same thing from the same observations, and so holds the
+same table: the team's Q(s, a) of the mean reward over joint actions, initialized with the
+mean of all robots' relaxation values (an upper bound of the team's values, as Q*_j is of
+robot j's), updated with the target r + gamma max_a' Q(s', a'). A convention picks the
+joint action: the one with the lowest joint index among the maxima of Q(s, .). Robot j
+plays its own part of it (with exploration while it learns): no robot needs to guess what
+the others will do, because each one computes the same choice. This is team Q-learning
+with a social convention (Boutilier 1996, "Planning, learning and coordination in
+multiagent decision processes"); the world publishes every robot's reward, so it stays
+decentralized: no learner sees more than before.
+
+LIAPQ's labeling applies Definition 1 to every robot's part of the team's choice, with
+the same rule in every learner, so every learner labels the same states after the same
+trials. For each robot k (every learner tests all of them):
+
+* Pr_k(Z | s, a_k): the chance that robot k's a_k in s leads to a successor not seen yet
+  after it (the paper's estimate, kept for every robot from the joint actions observed);
+* U_k(a_k) = max over the others' actions of Q(s, .), Q0_k(a_k) the same of Q0 (the mean of
+  the relaxations); upper_k(a_k) = (1 - Pr) U_k + Pr Q0_k, lower_k(a_k) = (1 - Pr) U_k + Pr U_L;
+  Converged(s) when lower_k(a*_k) + eps/2 >= upper_k(a_k) - eps/2 for every k and a_k, a* the
+  convention's joint action;
+* Tr(s, a*, s'): the successors observed after the chosen joint action itself (there is no
+  belief about the others left to threshold: ``delta`` is not used), in increasing order;
+* the Bellman test and the backups of ``labeling = bellman`` on the team's empirical model.
+
+For every learner to compute the same floats, each computation is the same in every
+robot whatever its own index: the initial values sum the robots' relaxation values in
+robot order, the model's expected values are exactly rounded sums (``math.fsum``, which
+does not depend on the order in which robot j's tables list the successors).
+
+The records keep robot j's layout (a_j, a_-j) of the other learners (the tables, the
+diagnostics and deployment read them as before); the values are the team's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .adaptive_play import TIE_TOLERANCE
+from .draws import draws_for
+from .game import NUM_ACTIONS, GridGame
+from .records import LabelingSummary, StateRecord
+from .relaxation import relaxation_of
+
+
+class TeamCoordination:
+    """
+    The team-Q behaviour, mixed in before ``learner.AdaptivePlayQLearner`` or its labeled subclass.
+
+    Robot j's records hold the team's Q(s, a_j, a_-j); ``choice`` of a state is the flat
+    index a_j * K + a_-j of the convention's joint action (the lowest joint index among the
+    maxima), ``utilities`` U(a_j) = max over a_-j of Q(s, a_j, a_-j).
+    """
+
+    team = True
+
+    def __init__(self, game: GridGame, config, relaxation_q: np.ndarray | None = None):
+        super().__init__(game, config, relaxation_q)
+        n, width = game.num_robots, self.num_other_actions
+        relaxations = [self.relaxation_q if k == self.robot else relaxation_of(game, k, config) for k in range(n)]
+        #: Q*_k(s_k, a_k) of every robot k: the team's initial values and upper bound
+        self.team_relaxations = [np.asarray(r, dtype=float) for r in relaxations]
+        # joint[a_j, a_-j] = the joint action index; robot k's action in it, per robot
+        own = np.repeat(np.arange(NUM_ACTIONS)[:, None], width, axis=1)
+        others = np.repeat(np.arange(width)[None, :], NUM_ACTIONS, axis=0)
+        w = self._robot_weight
+        joint = others % w + own * w + (others // w) * w * NUM_ACTIONS
+        self._joint_index = joint
+        self._robot_actions = [(joint // NUM_ACTIONS ** k) % NUM_ACTIONS for k in range(n)]
+        #: flat indices a_j * K + a_-j in increasing joint index: the convention's order
+        self._convention_order = np.argsort(joint.reshape(-1), kind="stable").tolist()
+        #: per robot k and action a_k, the flat indices of the joint actions in which k plays a_k
+        self._robot_groups = [[np.flatnonzero(actions.reshape(-1) == a).tolist() for a in range(NUM_ACTIONS)]
+                              for actions in self._robot_actions]
+        #: per flat index, every robot's action in that joint action (robot order)
+        self._flat_robot_actions = [tuple(int(actions.flat[f]) for actions in self._robot_actions)
+                                    for f in range(joint.size)]
+        self._unlearned: dict[int, tuple[np.ndarray, list[float], int]] = {}
+        self._team_size = n
+
+    # -- the team's values -----------------------------------------------------------------
+    def team_relaxation(self, state: int) -> np.ndarray:
+        """Q0(s, a_j, a_-j) = mean over robots k of Q*_k(s_k, a_k), summed in robot order."""
+        cells = self.game.robot_cells(state)
+        total = self.team_relaxations[0][cells[0]][self._robot_actions[0]]
+        for k in range(1, self._team_size):
+            total = total + self.team_relaxations[k][cells[k]][self._robot_actions[k]]
+        return total / self._team_size
+
+    def _unlearned_entry(self, state: int) -> tuple[np.ndarray, list[float], int]:
+        """(Q0, utilities, choice) of a state without a record, cached."""
+        entry = self._unlearned.get(state)
+        if entry is None:
+            q0 = self.team_relaxation(state)
+            q0.flags.writeable = False
+            entry = self._unlearned[state] = (q0, q0.max(axis=1).tolist(), self._choose(q0))
+        return entry
+
+    def _choose(self, q: np.ndarray) -> int:
+        """Apply the convention: return the flat index of the lowest joint action among the maxima of q."""
+        values = q.reshape(-1).tolist()
+        threshold = max(values) - TIE_TOLERANCE
+        for flat in self._convention_order:
+            if values[flat] >= threshold:
+                return flat
+        raise AssertionError("no maximum")     # unreachable: the maximum passes
+
+    def _choice(self, record: StateRecord) -> int:
+        """Return the convention's choice in a state with a record (cached with its utilities)."""
+        utilities = record.utilities
+        cached = record.choice
+        if utilities is None or cached is None or cached[0] is not utilities:
+            utilities = record.utilities = record.q.max(axis=1).tolist()
+            cached = record.choice = (utilities, self._choose(record.q))
+        return cached[1]
+
+    def initial_q(self, state: int) -> np.ndarray:
+        return self._unlearned_entry(state)[0]
+
+    def empty_record(self, q: np.ndarray) -> StateRecord:
+        return StateRecord(q, self._memory, team_size=self._team_size)
+
+    def _restored(self) -> None:
+        """Rebuild what the tables do not save: the successors seen after each robot's action."""
+        width = self.num_other_actions
+        for record in self.records.values():
+            record.robot_successors = [[set() for _ in range(NUM_ACTIONS)] for _ in range(self._team_size)]
+            for own, successors in enumerate(record.transitions):
+                for nxt, others in successors.items():
+                    for other in others:
+                        for k, a in enumerate(self._flat_robot_actions[own * width + other]):
+                            record.robot_successors[k][a].add(nxt)
+
+    def utilities(self, state: int) -> list[float]:
+        """U(a_j) = max over a_-j of the team's Q(s, a_j, a_-j) (do not modify the list)."""
+        record = self.records.get(state)
+        if record is None:
+            return self._unlearned_entry(state)[1]
+        self._choice(record)
+        return record.utilities
+
+    def conventional_action(self, state: int) -> int:
+        """Return the joint action index the convention chooses in ``state``: every learner computes the same."""
+        record = self.records.get(state)
+        flat = self._unlearned_entry(state)[2] if record is None else self._choice(record)
+        return int(self._joint_index.reshape(-1)[flat])
+
+    def greedy_action(self, state: int) -> int:
+        """Robot j's part of the convention's joint action."""
+        record = self.records.get(state)
+        flat = self._unlearned_entry(state)[2] if record is None else self._choice(record)
+        return flat // self.num_other_actions
+
+    def reward_of(self, rewards) -> float:
+        """Return the team's reward: the mean of the robots' rewards (the reward V*(s0) is of)."""
+        return sum(rewards) / len(rewards)
+
+    # -- acting and learning -----------------------------------------------------------------
+    def act(self, state: int) -> int:
+        """Robot j's part of the convention's joint action, or with ``exploration`` a uniformly random action."""
+        draws = self._draws
+        if draws.rng is not self.rng:
+            draws = self._draws = draws_for(self.rng)
+        if draws.random() < self._exploration:
+            return draws.integer(NUM_ACTIONS)
+        return self.greedy_action(state)
+
+    def play(self, state: int) -> int:
+        """Return a deployed robot's action: its part of the convention's joint action (no draw)."""
+        return self.greedy_action(state)
+
+    def observe(self, state: int, joint_action: int, reward: float, next_state: int,
+                record_history: bool = True) -> None:
+        """
+        Learn from (s, a, r, s'), r the team's reward: Q(s, a) <- (1 - alpha) Q + alpha (r + gamma max Q(s', .)).
+
+        Pr_k(Z | s, a_k) is kept for every robot k, the empirical model per joint action;
+        H_j(s) is still recorded (diagnostics show it; the team's choice does not read it).
+        """
+        records = self.records
+        record = records.get(state)
+        if record is None:
+            record = records[state] = self.empty_record(self._unlearned_entry(state)[0])
+        own, others = self._splits[joint_action]
+        if record_history:
+            record.history.record(others)
+        if next_state == self._terminal:
+            target = reward
+        else:
+            target = reward + self._discount * max(self.utilities(next_state))
+        q, updates = record.q, record.updates
+        n = updates.item(own, others)
+        alpha = self._alpha_numerator / (self._alpha_decay + n)
+        q[own, others] = (1.0 - alpha) * q.item(own, others) + alpha * target
+        updates[own, others] = n + 1
+        record.total_updates += 1
+        record.utilities = record.choice = None
+        record.reward_sums[own, others] = record.reward_sums.item(own, others) + reward
+        successors = record.transitions[own]
+        seen = successors.get(next_state)
+        if seen is None:
+            seen = successors[next_state] = {}
+        seen[others] = seen.get(others, 0) + 1
+        mu = self._smoothing
+        pr = record.new_successor_probability
+        for k, a in enumerate(self._flat_robot_actions[own * self.num_other_actions + others]):
+            after = record.robot_successors[k][a]
+            is_new = next_state not in after
+            if is_new:
+                after.add(next_state)
+            pr[k, a] = (1.0 - mu) * pr.item(k, a) + mu * is_new
+        record.summary = record.greedy_successors = None
+        self.stats.iterations += 1
+        if self.labeled:
+            self._reachable.changed_states.add(state)
+
+
+class TeamLabeling:
+    """LIAPQ's labeling for the team, mixed in before :class:`TeamCoordination` (``learner.TeamLabeledLearner``)."""
+
+    def robot_bounds(self, state: int) -> tuple[np.ndarray, np.ndarray]:
+        """(upper, lower) of every robot k's every action a_k, shape (robots, 4), robot order."""
+        record = self.records.get(state)
+        q = self.q_values(state).reshape(-1).tolist()
+        q0 = self._unlearned_entry(state)[0].reshape(-1).tolist()
+        pr = np.ones((self._team_size, NUM_ACTIONS)) if record is None else record.new_successor_probability
+        upper, lower = np.empty(pr.shape), np.empty(pr.shape)
+        for k, groups in enumerate(self._robot_groups):
+            for a, group in enumerate(groups):
+                p, u = pr.item(k, a), max([q[f] for f in group])
+                upper[k, a] = (1.0 - p) * u + p * max([q0[f] for f in group])
+                lower[k, a] = (1.0 - p) * u + p * self.lowest_utility
+        return upper, lower
+
+    def action_bounds(self, state: int) -> tuple[np.ndarray, np.ndarray]:
+        """Robot j's row of :meth:`robot_bounds`: (upper, lower) of its own actions."""
+        upper, lower = self.robot_bounds(state)
+        return upper[self.robot], lower[self.robot]
+
+    def summary(self, state: int) -> LabelingSummary:
+        record = self.records.get(state)
+        if record is None:
+            return self._compute_summary(state, None)
+        summary = record.summary
+        if summary is None:
+            summary = record.summary = self._compute_summary(state, record)
+        return summary
+
+    def _greedy_successors(self, record: StateRecord) -> tuple[int, tuple[int, ...]]:
+        """(a*_j, the s' observed after the chosen joint action a* itself, in increasing order), cached."""
+        cached = record.greedy_successors
+        if cached is None:
+            flat = self._choice(record)
+            own, others = divmod(flat, self.num_other_actions)
+            successors = tuple(sorted(nxt for nxt, seen in record.transitions[own].items() if others in seen))
+            cached = record.greedy_successors = (own, successors)
+        return cached
+
+    def _compute_summary(self, state: int, record: StateRecord | None) -> LabelingSummary:
+        if record is None:
+            flat, successors = self._unlearned_entry(state)[2], ()
+        else:
+            successors = self._greedy_successors(record)[1]
+            flat = self._choice(record)
+        upper, lower = self.robot_bounds(state)
+        eps = self._epsilon
+        chosen = self._flat_robot_actions[flat]
+        converged = all(lower.item(k, a) + eps / 2.0 >= float(upper[k].max()) - eps / 2.0
+                        for k, a in enumerate(chosen))
+        return LabelingSummary(flat // self.num_other_actions, converged, successors)
+
+    def _expected_values(self, record: StateRecord) -> dict[int, float]:
+        """Return sum_s' n(s, a, s') V(s') per observed joint action (flat index), exactly rounded (``math.fsum``)."""
+        terms: dict[int, list[float]] = {}
+        terminal, width = self._terminal, self.num_other_actions
+        for own, successors in enumerate(record.transitions):
+            row = own * width
+            for nxt, others in successors.items():
+                v = 0.0 if nxt == terminal else max(self.utilities(nxt))
+                for other, count in others.items():
+                    terms.setdefault(row + other, []).append(count * v)
+        return {key: math.fsum(values) for key, values in sorted(terms.items())}
+
+    def bellman_error(self, state: int) -> float:
+        """|V(s) - max_a B'(s, a)|, B' the backup where a was observed and Q elsewhere."""
+        record = self.records.get(state)
+        if record is None:
+            return 0.0
+        backed_up = record.q.copy()
+        for index, value in self._backups(record):
+            backed_up.flat[index] = value
+        return abs(self.state_value(state) - float(backed_up.max()))
+
+    def q_bellman_error(self, state: int) -> float:
+        record = self.records.get(state)
+        if record is None:
+            return 0.0
+        q = record.q
+        backed_up = q.copy()
+        error = 0.0
+        for index, value in self._backups(record):
+            backed_up.flat[index] = value
+            error = max(error, abs(q.item(index) - value))
+        return max(error, abs(self.state_value(state) - float(backed_up.max())))
+
+    def backup(self, state: int) -> None:
+        super().backup(state)
+        record = self.records.get(state)
+        if record is not None:
+            record.choice = None
