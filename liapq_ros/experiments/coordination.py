@@ -23,11 +23,13 @@ from ..core.schema import SPECS
 from .runs import RunSpec
 
 CONFIG_SCENARIOS = ("corridor", "door", "pocket", "door_three_robots")
-#: LIAPQ's stopping rules: the default (the schema's defaults: Bellman-error labeling,
-#: verification trials with the learners' value check) and the paper's.
-RULE_PARAMETERS = ("labeling", "verification_trials", "verification_value_check")
+#: LIAPQ's rules: the default (the schema's defaults: the team's Q with a convention,
+#: Bellman-error labeling, verification trials with the learners' value check) and the
+#: paper's (adaptive play, Definition 1 alone, the halt at Definition 3).
+RULE_PARAMETERS = ("coordination", "labeling", "verification_trials", "verification_value_check")
 RULES = {"default": {name: SPECS[name].default for name in RULE_PARAMETERS},
-         "paper": {"labeling": "paper", "verification_trials": 0, "verification_value_check": False}}
+         "paper": {"coordination": "adaptive_play", "labeling": "paper", "verification_trials": 0,
+                   "verification_value_check": False}}
 
 
 #: What each part of the default rule buys (run on these scenarios at eps = 0.1): the

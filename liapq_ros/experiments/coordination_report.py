@@ -106,13 +106,15 @@ def coordination_section(groups: dict, plan, figures_dir_name: str = "figures") 
     add("The paper's open grid needs little coordination. These games do: a one-cell corridor two robots pass in "
         "opposite directions, a wall with a door, three robots through one door, a corridor with one side pocket "
         "(`config/corridor.yaml`, `door.yaml`, `door_three_robots.yaml`, `pocket.yaml`). LIAPQ runs with the "
-        f"default stopping rule (Bellman-error labeling, `labeling: {DEFAULT_RULE['labeling']}`, and "
-        f"{DEFAULT_RULE['verification_trials']} verification trials with the learners' value check, "
-        f"`verification_trials: {DEFAULT_RULE['verification_trials']}`, `verification_value_check: "
-        f"{str(DEFAULT_RULE['verification_value_check']).lower()}`) and with the "
-        "paper's (`-paper`: `labeling: paper`, `verification_trials: 0`); IAPQ and the independent learners (IQL) "
-        "run for a trial budget. Why the paper's rule certifies teams that never arrive, and what each part of the "
-        "default rule does: [coordination.md](coordination.md).")
+        f"defaults (`coordination: {DEFAULT_RULE['coordination']}`: every learner learns the team's Q over joint "
+        "actions and plays its part of the joint action a shared convention picks; Bellman-error labeling, "
+        f"`labeling: {DEFAULT_RULE['labeling']}`; {DEFAULT_RULE['verification_trials']} verification trials with "
+        f"the learners' value check, `verification_trials: {DEFAULT_RULE['verification_trials']}`, "
+        f"`verification_value_check: {str(DEFAULT_RULE['verification_value_check']).lower()}`) and with the "
+        "paper's rule (`-paper`: `coordination: adaptive_play`, `labeling: paper`, `verification_trials: 0`); IAPQ "
+        "(with the default coordination) and the independent learners (IQL) run for a trial budget. Why the "
+        "paper's rule certifies teams that never arrive, and what each part of the default does: "
+        "[coordination.md](coordination.md).")
     add("")
     add(f"A run is **good** when it halted by its stopping rule, V^π(s0) ≥ V*(s0) − ε, the frozen greedy policy "
         f"reaches the goals with probability ≥ 0.99 and the deployed team (SPEC section 6, "
@@ -159,7 +161,7 @@ def coordination_section(groups: dict, plan, figures_dir_name: str = "figures") 
                     f"to its halt (ratio {_ratio(ratio)}; {len(rows)} seeds; IAPQ's budget "
                     f"{iapq.runs[0].spec.max_trials:,} trials).")
         pictures = [r for st in settings.values() for r in st.runs if r.picture_path]
-        for run in sorted(pictures, key=lambda r: r.spec.labeling != DEFAULT_RULE["labeling"]):
+        for run in sorted(pictures, key=lambda r: r.spec.coordination != DEFAULT_RULE["coordination"]):
             add("")
             add(f"![{run.spec.key}]({figures_dir_name}/teams/{team_picture_name(run.spec)})")
         add("")
@@ -198,7 +200,8 @@ def _ablation(groups: dict) -> list[str]:
          "The two parts alone on the corridor and the door, beside the default rule and the paper's (from the "
          "tables above): `bellman-only` is the Bellman-error labeling without verification trials "
          "(`verification_trials: 0`), `verification-only` the paper's labeling with the default's verification "
-         f"({DEFAULT_RULE['verification_trials']} trials, the value check).", "",
+         f"({DEFAULT_RULE['verification_trials']} trials, the value check), `adaptive-play` the default stopping "
+         "rule with the paper's adaptive play (`coordination: adaptive_play`, the default until 2026-12-24).", "",
          TABLE_HEAD[0], TABLE_HEAD[1]]
     for name in ABLATIONS:
         rows = [(f"{name}/liapq-eps0.1", groups.get(("coordination", f"{name}/liapq-eps0.1")))]
