@@ -18,6 +18,7 @@ from liapq_ros.core.relaxation import solve_relaxation
 from liapq_ros.core.tables import load_learner, save_learner
 from liapq_ros.core.learner import TeamAdaptivePlayQLearner, TeamLabeledLearner
 from liapq_ros.experiments.coordination import config_game
+from rosgraph_util import CONFIG
 
 E, W, N, S = 0, 1, 2, 3
 
@@ -206,3 +207,21 @@ def test_tables_saved_before_coordination_existed_load_as_adaptive_play(tmp_path
     np.savez(path, **arrays)
     loaded = load_learner(game, path)
     assert loaded.config.coordination == "adaptive_play" and not loaded.team
+
+
+def test_a_robot_file_with_another_coordination_is_refused_with_its_name(tmp_path, cli):
+    robot_file = tmp_path / "robot_1.yaml"
+    robot_file.write_text("/robot_1/learner:\n  ros__parameters:\n    coordination: adaptive_play\n")
+    status, out, err = cli(["train", "--params-file", str(CONFIG / "pocket.yaml"), "--params-file", str(robot_file)])
+    assert status == 2 and out == ""
+    assert "coordination" in err and "adaptive_play" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_the_paper_coordination_is_one_parameter_away(tmp_path, cli):
+    status, _, _ = cli(["train", "--params-file", str(CONFIG / "pocket.yaml"), "--set", "coordination=adaptive_play",
+                        "--set", "deployment_episodes=0", "--max-trials", "200", "--out", str(tmp_path)])
+    assert status == 0
+    learner = load_learner(config_game("pocket"), tmp_path / "robot_0_tables.npz")
+    assert learner.config.coordination == "adaptive_play" and not learner.team
+    assert all(record.new_successor_probability.shape == (4,) for record in learner.records.values())

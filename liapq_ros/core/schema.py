@@ -163,11 +163,11 @@ SCHEMA: tuple[ParameterSpec, ...] = (
                   "LRTDP's Bellman-error test of the state's value and backups on the learner's own experience), "
                   "bellman_q (the same test on every Q-value the learner has observed) or paper (the paper's "
                   "bound test alone)", (LEARNER,), choices=LABELINGS),
-    ParameterSpec("coordination", "string", "team", "How the robots coordinate: team (every learner learns the "
-                  "team's mean reward over joint actions, all of them the same table, and plays its part of the joint "
-                  "action a shared convention picks: the lowest joint index among the best) or adaptive_play (the "
-                  "paper: each learns its own reward and best-responds to its adaptive-play beliefs)", (LEARNER,),
-                  choices=COORDINATIONS),
+    ParameterSpec("coordination", "string", "team", "How the robots coordinate, the same for every node: team "
+                  "(every learner learns the team's mean reward over joint actions, all of them the same table, and "
+                  "plays its part of the joint action a shared convention picks: the lowest joint index among the "
+                  "best) or adaptive_play (the paper: each learns its own reward and best-responds to its "
+                  "adaptive-play beliefs)", choices=COORDINATIONS, **_GAME),
     ParameterSpec("verification_value_check", "bool", True, "LIAPQ: a verification run also fails when this "
                   "robot's mean discounted return over the frozen verification trials is more than eps/2 (and 2 "
                   "standard errors) below its V_j(s0), after 20 of them (false: arriving is enough)", (LEARNER,)),
