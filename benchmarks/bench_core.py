@@ -9,7 +9,8 @@ Run from the repository root::
     python benchmarks/bench_core.py --baseline REF   # the old engine of another commit (default below)
     python benchmarks/bench_core.py --baseline none  # no old engine
 
-What it measures, for IAPQ and LIAPQ (the paper's parameters, seed 1, the default labeling rule):
+What it measures, for IAPQ and LIAPQ (the paper's parameters, seed 1, the default labeling rule,
+the paper's adaptive play: ``coordination = adaptive_play``, see :data:`COORDINATION`):
 
 * ``paper-2``: the paper scenario, 8 x 8, robot 0 (0,0)->(7,4), robot 1 (7,0)->(0,4),
   p = 0.99 (SPEC section 1).
@@ -86,8 +87,15 @@ PAPER_3 = GridGame(8, 8, ((0, 0), (7, 0), (0, 7)), ((7, 4), (0, 4), (7, 7)), suc
 LARGE_3 = GridGame(10, 10, ((0, 0), (9, 0), (0, 9)), ((9, 5), (0, 5), (9, 9)), success_probability=0.99)
 
 
+#: The learners' coordination, when the engine has the parameter: the paper's adaptive play, the
+#: one the old engine (:data:`BASELINE_COMMIT`) runs, so that old and new make the same run.
+#: ``BENCH_CORE_COORDINATION=team`` measures the default (no old engine runs it).
+COORDINATION = os.environ.get("BENCH_CORE_COORDINATION", "adaptive_play")
+
+
 def make_engine(game: GridGame, algorithm: str, budget: Budget, seed: int = SEED) -> Engine:
-    learners = tuple(LearnerConfig(j, algorithm=algorithm, seed=seed) for j in range(game.num_robots))
+    extra = {"coordination": COORDINATION} if "coordination" in LearnerConfig.__dataclass_fields__ else {}
+    learners = tuple(LearnerConfig(j, algorithm=algorithm, seed=seed, **extra) for j in range(game.num_robots))
     return Engine(RunConfig(game, learners, world_seed=seed, budget=budget))
 
 
