@@ -216,6 +216,10 @@ def test_game_parameters_that_differ_from_the_coordinator_are_refused_before_any
         assert_refused(result, elapsed, "discount", "0.95", "0.9")
         result, elapsed = run_timed(node_command("world_node", "--params-file", good, "-p", "width:=4"), env)
         assert_refused(result, elapsed, "width", "4", "3")
+        # ... and a learner of another coordination (the team's contract, like the game)
+        result, elapsed = run_timed(node_command(*LEARNER_0, "--params-file", good, "-p", "coordination:=adaptive_play"),
+                                    env)
+        assert_refused(result, elapsed, "coordination", "adaptive_play", "team")
         # A good world and learner 0 (up and waiting) with a bad learner 1: nothing learns.
         for args in [("world_node", "--params-file", good), (*LEARNER_0, "--params-file", good)]:
             others.append(subprocess.Popen(node_command(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE,

@@ -37,8 +37,9 @@ robot whatever its own index: the initial values sum the robots' relaxation valu
 robot order, the model's expected values are exactly rounded sums (``math.fsum``, which
 does not depend on the order in which robot j's tables list the successors).
 
-The records keep robot j's layout (a_j, a_-j) of the other learners (the tables, the
-diagnostics and deployment read them as before); the values are the team's.
+The records keep the paper's learners' layout, (a_j, a_-j) from robot j's point of view
+(the table files, the diagnostics and deployment read them as before); the values in them
+are the team's, the same in every robot's file.
 """
 
 from __future__ import annotations
