@@ -217,8 +217,8 @@ def test_game_parameters_that_differ_from_the_coordinator_are_refused_before_any
         result, elapsed = run_timed(node_command("world_node", "--params-file", good, "-p", "width:=4"), env)
         assert_refused(result, elapsed, "width", "4", "3")
         # ... and a learner of another coordination (the team's contract, like the game)
-        result, elapsed = run_timed(node_command(*LEARNER_0, "--params-file", good, "-p", "coordination:=adaptive_play"),
-                                    env)
+        other_coordination = node_command(*LEARNER_0, "--params-file", good, "-p", "coordination:=adaptive_play")
+        result, elapsed = run_timed(other_coordination, env)
         assert_refused(result, elapsed, "coordination", "adaptive_play", "team")
         # A good world and learner 0 (up and waiting) with a bad learner 1: nothing learns.
         for args in [("world_node", "--params-file", good), (*LEARNER_0, "--params-file", good)]:
