@@ -33,9 +33,11 @@ RULES = {"default": {name: SPECS[name].default for name in RULE_PARAMETERS},
 
 
 #: What each part of the default rule buys (run on these scenarios at eps = 0.1): the
-#: Bellman-error labeling alone, and the verification trials with the paper's labeling.
+#: Bellman-error labeling alone, the verification trials with the paper's labeling, and the
+#: stopping rule with the paper's adaptive play (the default until 2026-12-24).
 ABLATIONS = {name: {"liapq-eps0.1-bellman-only": {"labeling": RULES["default"]["labeling"], "verification_trials": 0},
-                    "liapq-eps0.1-verification-only": dict(RULES["default"], labeling="paper")}
+                    "liapq-eps0.1-verification-only": dict(RULES["default"], labeling="paper"),
+                    "liapq-eps0.1-adaptive-play": dict(RULES["default"], coordination="adaptive_play")}
              for name in ("corridor", "door")}
 
 
