@@ -24,6 +24,7 @@ from typing import Any, BinaryIO, Callable
 import numpy as np
 
 from .errors import OutputWriteError
+from .game import NUM_ACTIONS
 from .learner import AdaptivePlayQLearner, LabeledAdaptivePlayQLearner, LearnerConfig
 
 #: 2: transition counts and reward sums (the empirical model), solved_at.
@@ -39,7 +40,8 @@ def learner_arrays(learner: AdaptivePlayQLearner, extra_meta: dict | None = None
     q = np.empty(shape)
     updates = np.empty(shape, dtype=np.int64)
     history = np.full((len(states), memory), -1, dtype=np.int64)
-    pr = np.empty((len(states), *learner.empty_record(learner._initial_rows[0]).new_successor_probability.shape))
+    pr_shape = records[0].new_successor_probability.shape if records else (NUM_ACTIONS,)   # team: (robots, 4)
+    pr = np.empty((len(states), *pr_shape))
     reward_sums = np.empty(shape)
     transitions = []
     for i, record in enumerate(records):

@@ -314,9 +314,3 @@ class TeamLabeling:
             backed_up.flat[index] = value
             error = max(error, abs(q.item(index) - value))
         return max(error, abs(self.state_value(state) - float(backed_up.max())))
-
-    def backup(self, state: int) -> None:
-        super().backup(state)
-        record = self.records.get(state)
-        if record is not None:
-            record.choice = None
