@@ -104,6 +104,29 @@ def test_the_convention_picks_the_lowest_joint_index_among_the_maxima_and_each_r
     assert [learner.play(s0) for learner in learners] == list(game.decode_action(min(tied)))
 
 
+@pytest.mark.parametrize("robots", [2, 3])
+def test_the_choice_kept_up_to_date_by_each_update_is_the_one_computed_from_scratch(robots):
+    # Values from a few levels, so that ties (within the tolerance) come and go: the
+    # incremental update of observe() must give the utilities and the convention's choice
+    # that the learner computes from the whole table.
+    game = door_game() if robots == 2 else config_game("door_three_robots")
+    rng = np.random.default_rng(7)
+    for learner in team(game):
+        s0 = game.start_state
+        record = learner.empty_record(learner.initial_q(s0).copy())
+        levels = np.array([-1.0, -0.5, 0.0, 0.6e-12, 1.2e-12]) + learner.initial_q(s0).max()
+        weights = [0.5, 0.3, 0.1, 0.05, 0.05]
+        record.q[:] = rng.choice(levels, size=record.q.shape, p=weights)
+        learner._choice(record)
+        for _ in range(3000):
+            own, others = int(rng.integers(record.q.shape[0])), int(rng.integers(record.q.shape[1]))
+            old, new = record.q.item(own, others), float(rng.choice(levels, p=weights))
+            record.q[own, others] = new
+            learner._update_choice(record, own, others, old, new)
+            assert (record.utilities, record.choice[1]) == (record.q.max(axis=1).tolist(), learner._choose(record.q))
+            assert record.choice[0] is record.utilities
+
+
 def test_every_learner_holds_the_same_table_and_labels_after_a_corridor_run():
     game = config_game("corridor")
     config = RunConfig(game, tuple(LearnerConfig(j, seed=3, epsilon=0.1, coordination="team") for j in range(2)),

@@ -81,6 +81,8 @@ class TeamCoordination:
         self._robot_actions = [(joint // NUM_ACTIONS ** k) % NUM_ACTIONS for k in range(n)]
         #: flat indices a_j * K + a_-j in increasing joint index: the convention's order
         self._convention_order = np.argsort(joint.reshape(-1), kind="stable").tolist()
+        #: per flat index, its position in the convention's order (the joint index)
+        self._convention_rank = joint.reshape(-1).tolist()
         #: per robot k and action a_k, the flat indices of the joint actions in which k plays a_k
         self._robot_groups = [[np.flatnonzero(actions.reshape(-1) == a).tolist() for a in range(NUM_ACTIONS)]
                               for actions in self._robot_actions]
@@ -125,6 +127,45 @@ class TeamCoordination:
             utilities = record.utilities = record.q.max(axis=1).tolist()
             cached = record.choice = (utilities, self._choose(record.q))
         return cached[1]
+
+    def _update_choice(self, record: StateRecord, own: int, others: int, old: float, new: float) -> None:
+        """
+        Bring a record's cached utilities and choice up to date after Q(s, own, others) went from old to new.
+
+        The same values :meth:`_choice` computes from scratch: a row's maximum is recomputed
+        only when its maximum decreased, the convention only when the maxima may hold an
+        entry they did not hold before besides this one (the maximum decreased) or lost the
+        chosen one.
+        """
+        utilities, cached = record.utilities, record.choice
+        if utilities is None or cached is None or cached[0] is not utilities:
+            record.utilities = record.choice = None
+            return
+        row_max = utilities[own]
+        if new >= row_max:
+            row_max = new
+        elif old >= row_max:            # the row's maximum (or one of them) decreased
+            row_max = float(record.q[own].max())
+        updated = list(utilities)
+        updated[own] = row_max
+        flat, choice = own * self.num_other_actions + others, cached[1]
+        highest, rank = max(utilities), self._convention_rank
+        if row_max > highest:          # new is the maximum: the maxima are new and old ones above new - tolerance
+            if flat != choice:
+                if record.q.item(*divmod(choice, self.num_other_actions)) >= new - TIE_TOLERANCE:
+                    if rank[flat] < rank[choice]:
+                        choice = flat
+                else:
+                    choice = self._choose(record.q)
+        elif max(updated) != highest:
+            choice = self._choose(record.q)
+        elif new >= highest - TIE_TOLERANCE:
+            if flat != choice and self._convention_rank[flat] < self._convention_rank[choice]:
+                choice = flat
+        elif flat == choice:            # the chosen joint action left the maxima
+            choice = self._choose(record.q)
+        record.utilities = updated
+        record.choice = (updated, choice)
 
     def initial_q(self, state: int) -> np.ndarray:
         return self._unlearned_entry(state)[0]
@@ -203,10 +244,12 @@ class TeamCoordination:
         q, updates = record.q, record.updates
         n = updates.item(own, others)
         alpha = self._alpha_numerator / (self._alpha_decay + n)
-        q[own, others] = (1.0 - alpha) * q.item(own, others) + alpha * target
+        old = q.item(own, others)
+        new = (1.0 - alpha) * old + alpha * target
+        q[own, others] = new
         updates[own, others] = n + 1
         record.total_updates += 1
-        record.utilities = record.choice = None
+        self._update_choice(record, own, others, old, new)
         record.reward_sums[own, others] = record.reward_sums.item(own, others) + reward
         successors = record.transitions[own]
         seen = successors.get(next_state)
