@@ -124,7 +124,7 @@ def test_the_choice_kept_up_to_date_by_each_update_is_the_one_computed_from_scra
             record.q[own, others] = new
             learner._update_choice(record, own, others, old, new)
             assert (record.utilities, record.choice[1]) == (record.q.max(axis=1).tolist(), learner._choose(record.q))
-            assert record.choice[0] is record.utilities
+            assert record.choice[0] is record.utilities and record.choice[2] == max(record.utilities)
 
 
 def test_every_learner_holds_the_same_table_and_labels_after_a_corridor_run():

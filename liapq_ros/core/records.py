@@ -39,9 +39,9 @@ class StateRecord:
         self.summary: "LabelingSummary | None" = None               # cache, reset on change
         self.utilities: list[float] | None = None                   # cache of U_j(Pi_hat(s), .), reset on change
         self.greedy_successors: tuple[int, tuple[int, ...]] | None = None  # cache: (BR_j, Tr-successors)
-        # coordination = team: (utilities, the convention's choice), cached; and the s' seen
+        # coordination = team: (utilities, the convention's choice, max of the utilities), cached; and the s' seen
         # after robot k's a_k, robot_successors[k][a_k] (sets), for Pr_k(Z | s, a_k)
-        self.choice: tuple[list[float], int] | None = None
+        self.choice: tuple[list[float], int, float] | None = None
         self.robot_successors: list[list[set[int]]] | None = (
             [[set() for _ in range(NUM_ACTIONS)] for _ in range(team_size)] if team_size else None)
 

@@ -89,7 +89,11 @@ class TeamCoordination:
         #: per flat index, every robot's action in that joint action (robot order)
         self._flat_robot_actions = [tuple(int(actions.flat[f]) for actions in self._robot_actions)
                                     for f in range(joint.size)]
-        self._unlearned: dict[int, tuple[np.ndarray, list[float], int]] = {}
+        #: the same as an array (robots, 4, joint actions in which k plays a_k)
+        self._robot_group_indices = np.array(self._robot_groups)
+        self._unlearned: dict[int, tuple[np.ndarray, list[float], int, float]] = {}
+        #: per state, max of Q0 over the others' actions for every robot's every action (robots, 4)
+        self._unlearned_highest: dict[int, np.ndarray] = {}
         self._team_size = n
 
     # -- the team's values -----------------------------------------------------------------
@@ -101,13 +105,14 @@ class TeamCoordination:
             total = total + self.team_relaxations[k][cells[k]][self._robot_actions[k]]
         return total / self._team_size
 
-    def _unlearned_entry(self, state: int) -> tuple[np.ndarray, list[float], int]:
-        """(Q0, utilities, choice) of a state without a record, cached."""
+    def _unlearned_entry(self, state: int) -> tuple[np.ndarray, list[float], int, float]:
+        """(Q0, utilities, choice, max of the utilities) of a state without a record, cached."""
         entry = self._unlearned.get(state)
         if entry is None:
             q0 = self.team_relaxation(state)
             q0.flags.writeable = False
-            entry = self._unlearned[state] = (q0, q0.max(axis=1).tolist(), self._choose(q0))
+            utilities = q0.max(axis=1).tolist()
+            entry = self._unlearned[state] = (q0, utilities, self._choose(q0), max(utilities))
         return entry
 
     def _choose(self, q: np.ndarray) -> int:
@@ -125,8 +130,19 @@ class TeamCoordination:
         cached = record.choice
         if utilities is None or cached is None or cached[0] is not utilities:
             utilities = record.utilities = record.q.max(axis=1).tolist()
-            cached = record.choice = (utilities, self._choose(record.q))
+            cached = record.choice = (utilities, self._choose(record.q), max(utilities))
         return cached[1]
+
+    def best_value(self, state: int) -> float:
+        """max_a Q(s, a) of the team (= max of :meth:`utilities`; the terminal state is not asked)."""
+        record = self.records.get(state)
+        if record is None:
+            return self._unlearned_entry(state)[3]
+        cached = record.choice
+        if cached is None or cached[0] is not record.utilities:
+            self._choice(record)
+            cached = record.choice
+        return cached[2]
 
     def _update_choice(self, record: StateRecord, own: int, others: int, old: float, new: float) -> None:
         """
@@ -149,7 +165,8 @@ class TeamCoordination:
         updated = list(utilities)
         updated[own] = row_max
         flat, choice = own * self.num_other_actions + others, cached[1]
-        highest, rank = max(utilities), self._convention_rank
+        highest, rank = cached[2], self._convention_rank
+        updated_highest = max(updated)
         if row_max > highest:          # new is the maximum: the maxima are new and old ones above new - tolerance
             if flat != choice:
                 if record.q.item(*divmod(choice, self.num_other_actions)) >= new - TIE_TOLERANCE:
@@ -157,7 +174,7 @@ class TeamCoordination:
                         choice = flat
                 else:
                     choice = self._choose(record.q)
-        elif max(updated) != highest:
+        elif updated_highest != highest:
             choice = self._choose(record.q)
         elif new >= highest - TIE_TOLERANCE:
             if flat != choice and self._convention_rank[flat] < self._convention_rank[choice]:
@@ -165,7 +182,7 @@ class TeamCoordination:
         elif flat == choice:            # the chosen joint action left the maxima
             choice = self._choose(record.q)
         record.utilities = updated
-        record.choice = (updated, choice)
+        record.choice = (updated, choice, updated_highest)
 
     def initial_q(self, state: int) -> np.ndarray:
         return self._unlearned_entry(state)[0]
@@ -240,7 +257,7 @@ class TeamCoordination:
         if next_state == self._terminal:
             target = reward
         else:
-            target = reward + self._discount * max(self.utilities(next_state))
+            target = reward + self._discount * self.best_value(next_state)
         q, updates = record.q, record.updates
         n = updates.item(own, others)
         alpha = self._alpha_numerator / (self._alpha_decay + n)
@@ -250,20 +267,24 @@ class TeamCoordination:
         updates[own, others] = n + 1
         record.total_updates += 1
         self._update_choice(record, own, others, old, new)
-        record.reward_sums[own, others] = record.reward_sums.item(own, others) + reward
+        reward_sums = record.reward_sums
+        reward_sums[own, others] = reward_sums.item(own, others) + reward
         successors = record.transitions[own]
         seen = successors.get(next_state)
         if seen is None:
-            seen = successors[next_state] = {}
-        seen[others] = seen.get(others, 0) + 1
+            successors[next_state] = {others: 1}
+        else:
+            seen[others] = seen.get(others, 0) + 1
         mu = self._smoothing
-        pr = record.new_successor_probability
+        keep = 1.0 - mu
+        pr, robot_successors = record.new_successor_probability, record.robot_successors
         for k, a in enumerate(self._flat_robot_actions[own * self.num_other_actions + others]):
-            after = record.robot_successors[k][a]
-            is_new = next_state not in after
-            if is_new:
+            after = robot_successors[k][a]
+            if next_state in after:
+                pr[k, a] = keep * pr.item(k, a)
+            else:
                 after.add(next_state)
-            pr[k, a] = (1.0 - mu) * pr.item(k, a) + mu * is_new
+                pr[k, a] = keep * pr.item(k, a) + mu
         record.summary = record.greedy_successors = None
         self.stats.iterations += 1
         if self.labeled:
@@ -276,16 +297,16 @@ class TeamLabeling:
     def robot_bounds(self, state: int) -> tuple[np.ndarray, np.ndarray]:
         """(upper, lower) of every robot k's every action a_k, shape (robots, 4), robot order."""
         record = self.records.get(state)
-        q = self.q_values(state).reshape(-1).tolist()
-        q0 = self._unlearned_entry(state)[0].reshape(-1).tolist()
-        pr = np.ones((self._team_size, NUM_ACTIONS)) if record is None else record.new_successor_probability
-        upper, lower = np.empty(pr.shape), np.empty(pr.shape)
-        for k, groups in enumerate(self._robot_groups):
-            for a, group in enumerate(groups):
-                p, u = pr.item(k, a), max([q[f] for f in group])
-                upper[k, a] = (1.0 - p) * u + p * max([q0[f] for f in group])
-                lower[k, a] = (1.0 - p) * u + p * self.lowest_utility
-        return upper, lower
+        groups = self._robot_group_indices
+        highest_q0 = self._unlearned_highest.get(state)
+        if highest_q0 is None:
+            q0 = self._unlearned_entry(state)[0].reshape(-1)
+            highest_q0 = self._unlearned_highest[state] = q0[groups].max(axis=2)
+        if record is None:
+            return highest_q0.copy(), np.full(highest_q0.shape, self.lowest_utility)    # Pr = 1
+        pr = record.new_successor_probability
+        known = (1.0 - pr) * record.q.reshape(-1)[groups].max(axis=2)
+        return known + pr * highest_q0, known + pr * self.lowest_utility
 
     def action_bounds(self, state: int) -> tuple[np.ndarray, np.ndarray]:
         """Robot j's row of :meth:`robot_bounds`: (upper, lower) of its own actions."""
@@ -326,15 +347,26 @@ class TeamLabeling:
 
     def _expected_values(self, record: StateRecord) -> dict[int, float]:
         """Return sum_s' n(s, a, s') V(s') per observed joint action (flat index), exactly rounded (``math.fsum``)."""
-        terms: dict[int, list[float]] = {}
-        terminal, width = self._terminal, self.num_other_actions
+        terms: dict[int, float | list[float]] = {}     # one term as a float, more in a list
+        values: dict[int, float] = {}                   # V(s') of each successor
+        terminal, width, best_value, fsum = self._terminal, self.num_other_actions, self.best_value, math.fsum
         for own, successors in enumerate(record.transitions):
             row = own * width
             for nxt, others in successors.items():
-                v = 0.0 if nxt == terminal else max(self.utilities(nxt))
+                v = values.get(nxt)
+                if v is None:
+                    v = values[nxt] = 0.0 if nxt == terminal else best_value(nxt)
                 for other, count in others.items():
-                    terms.setdefault(row + other, []).append(count * v)
-        return {key: math.fsum(values) for key, values in sorted(terms.items())}
+                    key = row + other
+                    term = terms.get(key)
+                    if term is None:
+                        terms[key] = count * v
+                    elif term.__class__ is float:
+                        terms[key] = [term, count * v]
+                    else:
+                        term.append(count * v)
+        # fsum of one term is that term
+        return {key: term if term.__class__ is float else fsum(term) for key, term in terms.items()}
 
     def bellman_error(self, state: int) -> float:
         """|V(s) - max_a B'(s, a)|, B' the backup where a was observed and Q elsewhere."""
