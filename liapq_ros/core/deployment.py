@@ -12,8 +12,8 @@ robot j's own seed (the run's ``seed`` unless a robot's file sets its own).
 
 from __future__ import annotations
 
-import copy
 import math
+import pickle
 from dataclasses import asdict, dataclass
 from typing import Sequence
 
@@ -117,7 +117,9 @@ def deploy_team(game: GridGame, learners: Sequence, episodes: int, seed: int, ma
     ``seed`` is the world's; robot j draws from ``learner_seeds[j]`` (default: its own
     configured seed).
     """
-    team = [copy.deepcopy(learner) for learner in learners]
+    # A pickle round trip is a deep copy (shared references kept) at a fraction of
+    # copy.deepcopy's time on the learners' many small records and caches.
+    team = [pickle.loads(pickle.dumps(learner, pickle.HIGHEST_PROTOCOL)) for learner in learners]
     seeds = [learner.config.seed for learner in team] if learner_seeds is None else list(learner_seeds)
     for learner, learner_seed in zip(team, seeds):
         learner.begin_deployment(learner_seed)

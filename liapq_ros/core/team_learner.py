@@ -80,7 +80,8 @@ class TeamCoordination:
         self._joint_index = joint
         self._robot_actions = [(joint // NUM_ACTIONS ** k) % NUM_ACTIONS for k in range(n)]
         #: flat indices a_j * K + a_-j in increasing joint index: the convention's order
-        self._convention_order = np.argsort(joint.reshape(-1), kind="stable").tolist()
+        self._convention_order_array = np.argsort(joint.reshape(-1), kind="stable")
+        self._convention_order = self._convention_order_array.tolist()
         #: per flat index, its position in the convention's order (the joint index)
         self._convention_rank = joint.reshape(-1).tolist()
         #: per robot k and action a_k, the flat indices of the joint actions in which k plays a_k
@@ -117,11 +118,11 @@ class TeamCoordination:
 
     def _choose(self, q: np.ndarray) -> int:
         """Apply the convention: return the flat index of the lowest joint action among the maxima of q."""
-        values = q.reshape(-1).tolist()
-        threshold = max(values) - TIE_TOLERANCE
-        for flat in self._convention_order:
-            if values[flat] >= threshold:
-                return flat
+        ordered = q.take(self._convention_order_array).tolist()     # q by joint index
+        threshold = max(ordered) - TIE_TOLERANCE
+        for position, value in enumerate(ordered):
+            if value >= threshold:
+                return self._convention_order[position]
         raise AssertionError("no maximum")     # unreachable: the maximum passes
 
     def _choice(self, record: StateRecord) -> int:
@@ -161,7 +162,7 @@ class TeamCoordination:
         if new >= row_max:
             row_max = new
         elif old >= row_max:            # the row's maximum (or one of them) decreased
-            row_max = float(record.q[own].max())
+            row_max = max(record.q[own].tolist())
         updated = list(utilities)
         updated[own] = row_max
         flat, choice = own * self.num_other_actions + others, cached[1]
