@@ -694,30 +694,45 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         ``expected[a] += n(s, a, s') V_j(s')`` over the transitions in their order, from 0.0:
         the same IEEE results. The observed joint actions are those met in the transitions
         (``observe`` counts a joint action in ``updates`` and in ``transitions`` together),
-        in the order met there.
+        in the order met there. Reused while ``total_updates`` (the counts) and every V_j(s')
+        are what they were; do not modify the dict.
         """
-        records, terminal, width = self.records, self._terminal, self.num_other_actions
+        cached = record.expected
+        if cached is not None and cached[0] == record.total_updates:
+            for nxt, v in cached[1]:
+                if self._value_of(nxt) != v:
+                    break
+            else:
+                return cached[2]
+        terminal, width, value_of = self._terminal, self.num_other_actions, self._value_of
         expected: dict[int, float] = {}        # by flat index a_j * width + a_-j
+        values: dict[int, float] = {}          # V_j(s') of each non-terminal successor
         row = 0
         for successors in record.transitions:
             for nxt, others in successors.items():
-                if nxt == terminal:            # self.state_value(nxt), inlined
+                if nxt == terminal:
                     v = 0.0
                 else:
-                    next_record = records.get(nxt)
-                    if next_record is None:
-                        v = max(self._unlearned_utilities[(nxt // self._cell_weight) % self._cells])
-                    else:
-                        utilities = next_record.utilities
-                        if utilities is None:
-                            utilities = next_record.utilities = \
-                                next_record.q.dot(next_record.history.distribution()).tolist()
-                        v = max(utilities)
+                    v = values.get(nxt)
+                    if v is None:
+                        v = values[nxt] = value_of(nxt)
                 for other, count in others.items():
                     key = row + other
                     expected[key] = expected.get(key, 0.0) + count * v
             row += width
+        # A pure function of the counts and the successors' values: kept with both.
+        record.expected = (record.total_updates, list(values.items()), expected)
         return expected
+
+    def _value_of(self, state: int) -> float:
+        """V_j(s) = max of U_j(Pi_hat(s), .) of a non-terminal state, as :meth:`state_value`."""
+        record = self.records.get(state)
+        if record is None:
+            return max(self._unlearned_utilities[(state // self._cell_weight) % self._cells])
+        utilities = record.utilities
+        if utilities is None:
+            utilities = record.utilities = record.q.dot(record.history.distribution()).tolist()
+        return max(utilities)
 
     def bellman_error(self, state: int) -> float:
         """Return LRTDP's residual |V_j(s) - max_a sum Pi_hat B(s, a, .)| on the empirical model."""

@@ -23,7 +23,7 @@ class StateRecord:
 
     __slots__ = ("q", "updates", "total_updates", "history", "new_successor_probability", "transitions",
                  "reward_sums", "summary", "utilities", "greedy_successors", "choice",
-                 "robot_successors")
+                 "robot_successors", "expected")
 
     def __init__(self, initial_q: np.ndarray, memory: int, team_size: int = 0):
         self.q = initial_q.copy()                                   # Q_j(s, a_j, a_-j)
@@ -44,6 +44,9 @@ class StateRecord:
         self.choice: tuple[list[float], int, float] | None = None
         self.robot_successors: list[list[set[int]]] | None = (
             [[set() for _ in range(NUM_ACTIONS)] for _ in range(team_size)] if team_size else None)
+        # LIAPQ's model: the expected values, cached with what they were computed from:
+        # (total_updates, [(s', V(s')) of every non-terminal successor], {flat index: value})
+        self.expected: "tuple[int, list[tuple[int, float]], dict[int, float]] | None" = None
 
 
 class LabelingSummary(NamedTuple):

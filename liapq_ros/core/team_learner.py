@@ -347,16 +347,33 @@ class TeamLabeling:
         return LabelingSummary(flat // self.num_other_actions, converged, successors)
 
     def _expected_values(self, record: StateRecord) -> dict[int, float]:
-        """Return sum_s' n(s, a, s') V(s') per observed joint action (flat index), exactly rounded (``math.fsum``)."""
+        """
+        Return sum_s' n(s, a, s') V(s') per observed joint action (flat index), exactly rounded (``math.fsum``).
+
+        A pure function of the counts and of the successors' values: kept with both, and
+        reused while the counts (``total_updates``) and every V(s') are what they were.
+        Do not modify the dict.
+        """
+        best_value = self.best_value
+        cached = record.expected
+        if cached is not None and cached[0] == record.total_updates:
+            for nxt, v in cached[1]:
+                if best_value(nxt) != v:
+                    break
+            else:
+                return cached[2]
         terms: dict[int, float | list[float]] = {}     # one term as a float, more in a list
-        values: dict[int, float] = {}                   # V(s') of each successor
-        terminal, width, best_value, fsum = self._terminal, self.num_other_actions, self.best_value, math.fsum
+        values: dict[int, float] = {}                   # V(s') of each non-terminal successor
+        terminal, width, fsum = self._terminal, self.num_other_actions, math.fsum
         for own, successors in enumerate(record.transitions):
             row = own * width
             for nxt, others in successors.items():
-                v = values.get(nxt)
-                if v is None:
-                    v = values[nxt] = 0.0 if nxt == terminal else best_value(nxt)
+                if nxt == terminal:
+                    v = 0.0
+                else:
+                    v = values.get(nxt)
+                    if v is None:
+                        v = values[nxt] = best_value(nxt)
                 for other, count in others.items():
                     key = row + other
                     term = terms.get(key)
@@ -367,7 +384,9 @@ class TeamLabeling:
                     else:
                         term.append(count * v)
         # fsum of one term is that term
-        return {key: term if term.__class__ is float else fsum(term) for key, term in terms.items()}
+        expected = {key: term if term.__class__ is float else fsum(term) for key, term in terms.items()}
+        record.expected = (record.total_updates, list(values.items()), expected)
+        return expected
 
     def bellman_error(self, state: int) -> float:
         """|V(s) - max_a B'(s, a)|, B' the backup where a was observed and Q elsewhere."""
