@@ -244,14 +244,19 @@ def estimated_cost(spec: RunSpec) -> float:
     """
     Return a run's rough cost in CPU-seconds: the longest runs start first, and it gives the time left.
 
-    Medians per kind of run of a full reproduction's times on the 2-core machine (docs/data/runs.csv of
-    2026-12-22, and 2026-12-23's three-robot runs); a run may take a third to three times the median of
-    its kind. ``liapq reproduce``'s "~N min left" is the cost of the runs left, scaled by the pace so far.
+    Medians per kind of run of a full reproduction's times on the 2-core machine (docs/data/runs.csv
+    of 2026-12-22, 2026-12-23's three-robot runs, 2026-12-24's with the team learner); a run may
+    take a third to three times the median of its kind. ``liapq reproduce``'s "~N min left" is the
+    cost of the runs left, scaled by the pace so far.
     """
     states = spec.joint_states
     if spec.group.startswith("coordination"):
-        if spec.num_robots > 2:         # the three-robot door: ~185 s at epsilon 0.1, ~440 s at 0.01
-            return 77.0 / spec.epsilon ** 0.38 if spec.algorithm == "liapq" else 250.0
+        if spec.num_robots > 2:         # the three-robot door
+            if spec.algorithm != "liapq":
+                return 250.0
+            if spec.coordination == "team":     # ~150 s at epsilon 0.1, ~630-800 s at 0.01 (2026-12-24)
+                return 35.0 / spec.epsilon ** 0.65
+            return 77.0 / spec.epsilon ** 0.38  # adaptive play: ~185 s at epsilon 0.1, ~440 s at 0.01
         if spec.algorithm == "liapq":   # ~7 s (epsilon 0.1), ~17 s (0.01) per 1000 joint states
             return 3.0 / spec.epsilon ** 0.38 * states / 1000
         return (67.0 if spec.algorithm == "iapq" else 87.0) * states / 1000     # a trial budget
