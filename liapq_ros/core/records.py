@@ -38,7 +38,7 @@ class StateRecord:
         self.reward_sums = np.zeros(initial_q.shape)                 # sum of r_j after (a_j, a_-j)
         self.summary: "LabelingSummary | None" = None               # cache, reset on change
         self.utilities: list[float] | None = None                   # cache of U_j(Pi_hat(s), .), reset on change
-        self.greedy_successors: tuple[int, tuple[int, ...]] | None = None  # cache: (BR_j, Tr-successors)
+        self.greedy_successors: tuple | None = None  # cache: (BR_j, Tr-successors[, the team choice's index])
         # coordination = team: (utilities, the convention's choice, max of the utilities), cached; and the s' seen
         # after robot k's a_k, robot_successors[k][a_k] (sets), for Pr_k(Z | s, a_k)
         self.choice: tuple[list[float], int, float] | None = None

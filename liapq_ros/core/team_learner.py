@@ -274,19 +274,29 @@ class TeamCoordination:
         seen = successors.get(next_state)
         if seen is None:
             successors[next_state] = {others: 1}
+            new_successor = True            # s' not seen after this joint action before
         else:
-            seen[others] = seen.get(others, 0) + 1
+            count = seen.get(others)
+            new_successor = count is None
+            seen[others] = 1 if new_successor else count + 1
         mu = self._smoothing
         keep = 1.0 - mu
         pr, robot_successors = record.new_successor_probability, record.robot_successors
-        for k, a in enumerate(self._flat_robot_actions[own * self.num_other_actions + others]):
+        flat = own * self.num_other_actions + others
+        for k, a in enumerate(self._flat_robot_actions[flat]):
             after = robot_successors[k][a]
             if next_state in after:
                 pr[k, a] = keep * pr.item(k, a)
             else:
                 after.add(next_state)
                 pr[k, a] = keep * pr.item(k, a) + mu
-        record.summary = record.greedy_successors = None
+        record.summary = None
+        cached = record.greedy_successors
+        if cached is not None:          # kept while the choice and its successors are unchanged
+            choice = record.choice
+            if (choice is None or choice[0] is not record.utilities or choice[1] != cached[2]
+                    or (new_successor and flat == cached[2])):
+                record.greedy_successors = None
         self.stats.iterations += 1
         if self.labeled:
             self._reachable.changed_states.add(state)
@@ -323,14 +333,14 @@ class TeamLabeling:
             summary = record.summary = self._compute_summary(state, record)
         return summary
 
-    def _greedy_successors(self, record: StateRecord) -> tuple[int, tuple[int, ...]]:
-        """(a*_j, the s' observed after the chosen joint action a* itself, in increasing order), cached."""
+    def _greedy_successors(self, record: StateRecord) -> tuple[int, tuple[int, ...], int]:
+        """(a*_j, the s' observed after the chosen joint action a* itself in increasing order, a*'s index), cached."""
         cached = record.greedy_successors
         if cached is None:
             flat = self._choice(record)
             own, others = divmod(flat, self.num_other_actions)
             successors = tuple(sorted(nxt for nxt, seen in record.transitions[own].items() if others in seen))
-            cached = record.greedy_successors = (own, successors)
+            cached = record.greedy_successors = (own, successors, flat)
         return cached
 
     def _compute_summary(self, state: int, record: StateRecord | None) -> LabelingSummary:
