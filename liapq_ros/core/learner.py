@@ -699,11 +699,19 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         """
         cached = record.expected
         if cached is not None and cached[0] == record.total_updates:
+            value_of = self._value_of
             for nxt, v in cached[1]:
-                if self._value_of(nxt) != v:
+                if value_of(nxt) != v:
                     break
             else:
                 return cached[2]
+        values, expected = self._model_expected_values(record)
+        # A pure function of the counts and the successors' values: kept with both.
+        record.expected = (record.total_updates, values, expected)
+        return expected
+
+    def _model_expected_values(self, record: StateRecord) -> tuple[list[tuple[int, float]], dict[int, float]]:
+        """Compute :meth:`_expected_values` from scratch: ([(s', V_j(s')) of the non-terminal successors], sums)."""
         terminal, width, value_of = self._terminal, self.num_other_actions, self._value_of
         expected: dict[int, float] = {}        # by flat index a_j * width + a_-j
         values: dict[int, float] = {}          # V_j(s') of each non-terminal successor
@@ -720,9 +728,7 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
                     key = row + other
                     expected[key] = expected.get(key, 0.0) + count * v
             row += width
-        # A pure function of the counts and the successors' values: kept with both.
-        record.expected = (record.total_updates, list(values.items()), expected)
-        return expected
+        return list(values.items()), expected
 
     def _value_of(self, state: int) -> float:
         """V_j(s) = max of U_j(Pi_hat(s), .) of a non-terminal state, as :meth:`state_value`."""

@@ -145,6 +145,9 @@ class TeamCoordination:
             cached = record.choice
         return cached[2]
 
+    #: V(s') in the model's expected values (learner._expected_values)
+    _value_of = best_value
+
     def _update_choice(self, record: StateRecord, own: int, others: int, old: float, new: float) -> None:
         """
         Bring a record's cached utilities and choice up to date after Q(s, own, others) went from old to new.
@@ -356,25 +359,16 @@ class TeamLabeling:
                         for k, a in enumerate(chosen))
         return LabelingSummary(flat // self.num_other_actions, converged, successors)
 
-    def _expected_values(self, record: StateRecord) -> dict[int, float]:
+    def _model_expected_values(self, record: StateRecord) -> tuple[list[tuple[int, float]], dict[int, float]]:
         """
         Return sum_s' n(s, a, s') V(s') per observed joint action (flat index), exactly rounded (``math.fsum``).
 
-        A pure function of the counts and of the successors' values: kept with both, and
-        reused while the counts (``total_updates``) and every V(s') are what they were.
-        Do not modify the dict.
+        :meth:`_expected_values` (the learner's) keeps them with the counts and the V(s')
+        they came from.
         """
-        best_value = self.best_value
-        cached = record.expected
-        if cached is not None and cached[0] == record.total_updates:
-            for nxt, v in cached[1]:
-                if best_value(nxt) != v:
-                    break
-            else:
-                return cached[2]
         terms: dict[int, float | list[float]] = {}     # one term as a float, more in a list
         values: dict[int, float] = {}                   # V(s') of each non-terminal successor
-        terminal, width, fsum = self._terminal, self.num_other_actions, math.fsum
+        terminal, width, fsum, best_value = self._terminal, self.num_other_actions, math.fsum, self.best_value
         for own, successors in enumerate(record.transitions):
             row = own * width
             for nxt, others in successors.items():
@@ -394,9 +388,8 @@ class TeamLabeling:
                     else:
                         term.append(count * v)
         # fsum of one term is that term
-        expected = {key: term if term.__class__ is float else fsum(term) for key, term in terms.items()}
-        record.expected = (record.total_updates, list(values.items()), expected)
-        return expected
+        return list(values.items()), {key: term if term.__class__ is float else fsum(term)
+                                      for key, term in terms.items()}
 
     def bellman_error(self, state: int) -> float:
         """|V(s) - max_a B'(s, a)|, B' the backup where a was observed and Q elsewhere."""
