@@ -181,7 +181,7 @@ class TeamCoordination:
         elif updated_highest != highest:
             choice = self._choose(record.q)
         elif new >= highest - TIE_TOLERANCE:
-            if flat != choice and self._convention_rank[flat] < self._convention_rank[choice]:
+            if flat != choice and rank[flat] < rank[choice]:
                 choice = flat
         elif flat == choice:            # the chosen joint action left the maxima
             choice = self._choose(record.q)
