@@ -82,3 +82,25 @@ def test_the_node_executables_declare_their_process_a_node():
         "assert nodes.run_executable('world', ['world', '--help']) == 0\n"
         "sys.exit(7 if exit_watchdog._NODE_PROCESS else 8)\n")
     assert status == 7, err
+
+
+@pytest.mark.parametrize("hang, timeout_line", [
+    ("time.sleep(120)", None),
+    ("re.match(r'(a+)+$', 'a' * 60 + 'b')", "Timeout (0:00:01.300000)!")])     # the GIL held
+def test_a_node_stopped_by_a_signal_ends_a_hung_clean_up_within_its_shorter_delays(hang, timeout_line):
+    # After SIGINT/SIGTERM a launcher waits only 2 s before escalating (SIGINT_GRACE_S): the node
+    # ends by itself much sooner than after the 8 s (10.5 s) of a node that ended on its own.
+    status, err, seconds = run_child(
+        "import re\nfrom liapq_ros.nodes.exit_watchdog import arm_if_node_process, this_process_is_a_node\n"
+        "this_process_is_a_node()\n"
+        f"print('armed', time.monotonic(), file=sys.stderr, flush=True)\narm_if_node_process(5, stopped=True)\n"
+        f"def cleanup():\n    {hang}\ncleanup()\n")
+    ended = time.monotonic()
+    armed = float(err.split("armed ", 1)[1].split()[0])
+    assert status == 5, err
+    assert 'line 9 in cleanup' in err       # the 2 lines of run_child first
+    if timeout_line is None:
+        assert "still exiting 1 s after the node ended" in err
+    else:
+        assert timeout_line in err
+    assert ended - armed < 6.0      # not the 8 s (10.5 s) of the default delays

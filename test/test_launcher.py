@@ -234,6 +234,23 @@ def test_default_settle_outlasts_a_hung_nodes_exit_watchdog():
     assert launcher.SETTLE_S > outcome_ack_s + EXIT_WATCHDOG_S + GIL_HELD_EXTRA_S + NATIVE_EXIT_AFTER_DUMP_S
 
 
+def test_a_stopped_nodes_exit_watchdog_ends_a_hung_clean_up_before_the_launcher_escalates():
+    """
+    A node stopped by SIGINT whose ROS clean-up hangs ends by its own watchdog within the grace.
+
+    The node sees the signal within ``SPIN_TIMEOUT_S``, runs its hook and arms the shorter
+    watchdog, which ends it at the latest ``STOPPED_EXIT_WATCHDOG_S + STOPPED_GIL_HELD_EXTRA_S +
+    STOPPED_NATIVE_EXIT_AFTER_DUMP_S`` later: the launcher must wait longer before SIGTERM (the
+    node ignores it by then) and SIGKILL, which lose its stacks (CI, 2026-12-24: a coordinator
+    SIGKILLed 3.5 s after the SIGINT of ``test_liapq_launch_stops_the_whole_graph``).
+    """
+    from liapq_ros.nodes import exit_watchdog
+    from liapq_ros.nodes.runtime import SPIN_TIMEOUT_S
+    longest = (SPIN_TIMEOUT_S + exit_watchdog.STOPPED_EXIT_WATCHDOG_S + exit_watchdog.STOPPED_GIL_HELD_EXTRA_S
+               + exit_watchdog.STOPPED_NATIVE_EXIT_AFTER_DUMP_S)
+    assert launcher.SIGINT_GRACE_S > longest + 0.25
+
+
 def test_killed_by_signal_maps_to_128_plus_n(tmp_path):
     """A waited process killed by SIGKILL yields 137, like a shell."""
     coord = write_script(tmp_path, 'coord', '''

@@ -32,6 +32,14 @@ EXIT_WATCHDOG_S = 8.0
 #: status :data:`NATIVE_EXIT_AFTER_DUMP_S` later (neither needs the GIL).
 GIL_HELD_EXTRA_S = 2.0
 NATIVE_EXIT_AFTER_DUMP_S = 0.5
+#: A node stopped by SIGINT/SIGTERM has someone waiting for it to go (``liapq launch`` gives it
+#: ``SIGINT_GRACE_S`` = 2 s before SIGTERM, ``ros2 launch`` 5 s, a user at Ctrl-C less): its
+#: watchdog is this much shorter, every step of it, so that a hung clean-up still ends by
+#: itself, with its stacks and status, before it is escalated and killed. A clean-up takes
+#: 0.05-0.3 s here (the tiny graph's four nodes are gone 0.45-0.65 s after a SIGINT).
+STOPPED_EXIT_WATCHDOG_S = 1.0
+STOPPED_GIL_HELD_EXTRA_S = 0.3
+STOPPED_NATIVE_EXIT_AFTER_DUMP_S = 0.2
 
 
 _NODE_PROCESS = False
@@ -43,21 +51,33 @@ def this_process_is_a_node() -> None:
     _NODE_PROCESS = True
 
 
-def arm_if_node_process(status: int) -> threading.Timer | None:
-    """Arm :func:`arm_exit_watchdog` if this process is a node's (:func:`this_process_is_a_node`)."""
-    return arm_exit_watchdog(status) if _NODE_PROCESS else None
+def arm_if_node_process(status: int, stopped: bool = False) -> threading.Timer | None:
+    """
+    Arm :func:`arm_exit_watchdog` if this process is a node's (:func:`this_process_is_a_node`).
+
+    ``stopped``: the node ends because it was sent SIGINT or SIGTERM, so the shorter
+    ``STOPPED_*`` delays apply.
+    """
+    if not _NODE_PROCESS:
+        return None
+    if stopped:
+        return arm_exit_watchdog(status, STOPPED_EXIT_WATCHDOG_S, STOPPED_GIL_HELD_EXTRA_S,
+                                 STOPPED_NATIVE_EXIT_AFTER_DUMP_S)
+    return arm_exit_watchdog(status)
 
 
-def arm_exit_watchdog(status: int, seconds: float = EXIT_WATCHDOG_S) -> threading.Timer:
+def arm_exit_watchdog(status: int, seconds: float = EXIT_WATCHDOG_S, gil_held_extra: float = GIL_HELD_EXTRA_S,
+                      native_exit_after_dump: float = NATIVE_EXIT_AFTER_DUMP_S) -> threading.Timer:
     """
     End this process with ``status`` in ``seconds`` unless it has exited by then.
 
     At expiry one warning line and every thread's stack go to stderr, then ``os._exit``
     (nothing left to save). A hang that holds the GIL (native ROS clean-up called without
-    releasing it) is seen by faulthandler :data:`GIL_HELD_EXTRA_S` later: it prints the
-    stacks, and a POSIX timer's thread calls ``_exit(status)`` just after (where no such
-    timer can be made, faulthandler ends the process itself, with status 1). Returns the
-    Python timer (a daemon thread: it never delays a normal exit).
+    releasing it) is seen by faulthandler ``gil_held_extra`` seconds later: it prints the
+    stacks, and a POSIX timer's thread calls ``_exit(status)`` ``native_exit_after_dump``
+    seconds after that (where no such timer can be made, faulthandler ends the process
+    itself, with status 1). Returns the Python timer (a daemon thread: it never delays a
+    normal exit).
     """
     def expire():
         name = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else "node"
@@ -73,9 +93,9 @@ def arm_exit_watchdog(status: int, seconds: float = EXIT_WATCHDOG_S) -> threadin
     timer = threading.Timer(seconds, expire)
     timer.daemon = True
     timer.start()
-    native_exit = exit_natively_after(status, seconds + GIL_HELD_EXTRA_S + NATIVE_EXIT_AFTER_DUMP_S)
+    native_exit = exit_natively_after(status, seconds + gil_held_extra + native_exit_after_dump)
     try:
-        faulthandler.dump_traceback_later(seconds + GIL_HELD_EXTRA_S, exit=not native_exit, file=sys.stderr)
+        faulthandler.dump_traceback_later(seconds + gil_held_extra, exit=not native_exit, file=sys.stderr)
     except (ValueError, OSError, AttributeError, RuntimeError):     # stderr without a file descriptor
         pass
     return timer

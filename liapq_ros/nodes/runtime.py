@@ -130,13 +130,14 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
     node = None
     executor = None
     code = EXIT_OK
+    stop_requested: list[int] = []      # the signals received (appended by our handlers)
+    interrupted = False
     try:
         precheck_parameter_files(argv)
         from rclpy.signals import SignalHandlerOptions
 
         # Our own handlers only ask the loop below to stop (rclpy's are off); the loop wakes
         # every SPIN_TIMEOUT_S, so the node ends promptly.
-        stop_requested: list[int] = []
         signals.stop_on_signals(stop_requested)
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
         node = make_node(argv)
@@ -169,6 +170,7 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
         code = EXIT_ERROR
     except (KeyboardInterrupt, ExternalShutdownException):
         code = EXIT_OK
+        interrupted = True
     finally:
         signals.ignore_further_signals()
         if node is not None:
@@ -178,7 +180,9 @@ def run_node(make_node: Callable[[list[str]], Node], argv: Sequence[str] | None 
             except Exception as exc:  # noqa: BLE001 - report, never hide the exit
                 print(f"error while shutting down: {exc}", file=sys.stderr, flush=True)
                 code = code or EXIT_ERROR
-            arm_if_node_process(code)               # everything is written: ROS clean-up may not hang the exit
+            # Everything is written: ROS clean-up may not hang the exit (the shorter watchdog
+            # after a signal: whoever sent it is waiting, and escalates after 2 s to 5 s).
+            arm_if_node_process(code, stopped=bool(stop_requested) or interrupted)
             if executor is not None:
                 # Tear the executor's callbacks down while every entity is still alive: left to
                 # the executor's destructor (after destroy_node), it finalizes the QoS event
