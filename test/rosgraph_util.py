@@ -189,8 +189,24 @@ def node_command(module: str, *ros_args: str) -> list[str]:
 def run_timed(command: list[str], env: dict, timeout: float = 30) -> tuple[subprocess.CompletedProcess, float]:
     """Run a process to its exit; also return the seconds from start to exit."""
     started = time.monotonic()
-    result = subprocess.run(command, capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO)
-    return result, time.monotonic() - started
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO)
+    try:
+        out, err = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        # Say where it is and what it printed before it was stopped: a hang must be diagnosable
+        # (a node process prints every thread's stack on SIGUSR1, nodes/exit_watchdog.py).
+        process.send_signal(signal.SIGUSR1)
+        time.sleep(1.0)
+        process.send_signal(signal.SIGINT)
+        try:
+            out, err = process.communicate(timeout=5)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            out, err = process.communicate()
+        raise AssertionError(f"{' '.join(command)} still running after {timeout:g} s (then SIGINT, status "
+                             f"{process.returncode}); stdout:\n{out}\nstderr:\n{err}") from None
+    elapsed = time.monotonic() - started
+    return subprocess.CompletedProcess(command, process.returncode, out, err), elapsed
 
 
 @contextlib.contextmanager

@@ -104,3 +104,13 @@ def test_a_node_stopped_by_a_signal_ends_a_hung_clean_up_within_its_shorter_dela
     else:
         assert timeout_line in err
     assert ended - armed < 6.0      # not the 8 s (10.5 s) of the default delays
+
+
+def test_a_node_process_prints_every_threads_stack_on_sigusr1_and_goes_on():
+    status, err, _ = run_child(
+        "import os, signal\nfrom liapq_ros.nodes.exit_watchdog import this_process_is_a_node\n"
+        "this_process_is_a_node()\n"
+        "def waiting():\n    os.kill(os.getpid(), signal.SIGUSR1)\n    time.sleep(0.5)\n"
+        "waiting()\nprint('went on', file=sys.stderr)\nsys.exit(3)\n")
+    assert status == 3, err
+    assert "most recent call first" in err and "line 7 in waiting" in err and err.rstrip().endswith("went on")

@@ -20,6 +20,7 @@ from __future__ import annotations
 import ctypes
 import faulthandler
 import os
+import signal
 import sys
 import threading
 
@@ -46,9 +47,19 @@ _NODE_PROCESS = False
 
 
 def this_process_is_a_node() -> None:
-    """Declare that this process runs one node and ends with it (the node executables call this)."""
+    """
+    Declare that this process runs one node and ends with it (the node executables call this).
+
+    From then on ``kill -USR1 <pid>`` prints the stack of every thread of the process to its
+    stderr and lets it go on (faulthandler: no GIL needed), so a node that seems stuck can be
+    asked where it is; the tests do it to a node that overstays its time before they stop it.
+    """
     global _NODE_PROCESS
     _NODE_PROCESS = True
+    try:
+        faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True, chain=False)
+    except (ValueError, OSError, AttributeError, RuntimeError):     # no SIGUSR1, or stderr without a descriptor
+        pass
 
 
 def arm_if_node_process(status: int, stopped: bool = False) -> threading.Timer | None:
