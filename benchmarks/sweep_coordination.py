@@ -9,6 +9,7 @@ of ``coordination: team`` came from it::
 
     PYTHONPATH=. python benchmarks/sweep_coordination.py OUT.jsonl team 0.01 1,2,3,4,5,6,7,8,9,10 corridor door
     ALG=iapq MAX_TRIALS=30000 PYTHONPATH=. python benchmarks/sweep_coordination.py OUT.jsonl team 0.1 1,2 door
+    CONFIDENCE=0.5 PYTHONPATH=. python benchmarks/sweep_coordination.py OUT.jsonl team 0.01 1,2,3 pocket
 
 Arguments: the output file (appended to), ``coordination`` (team | adaptive_play), epsilon,
 the seeds, then games: a ``config/<name>.yaml`` scenario (``paper`` is ``paper_p099``) or a
@@ -38,15 +39,18 @@ def main(argv: list[str]) -> int:
     seeds = [int(x) for x in argv[3].split(",")]
     algorithm = os.environ.get("ALG", "liapq")
     budget = {"max_trials": int(os.environ["MAX_TRIALS"])} if "MAX_TRIALS" in os.environ else {}
+    confidence = float(os.environ.get("CONFIDENCE", "0"))      # kappa of the team's confidence widths
     variants = {v.name: v.game for v in variant_games()}
     for name in argv[4:]:
         game = config_game("paper_p099") if name == "paper" else variants.get(name) or config_game(name)
         for seed in seeds:
             spec = with_seed(coordination_spec("sweep", name, algorithm, game, epsilon=eps, coordination=coordination,
-                                               max_wall_time=1200.0, checkpoints_per_decade=0, **budget), seed)
+                                               max_wall_time=1200.0, checkpoints_per_decade=0, confidence=confidence,
+                                               **budget), seed)
             begin = time.time()
             o = execute_run(spec, None)
-            row = dict(game=name, algorithm=algorithm, coordination=coordination, eps=eps, seed=seed, halted=o.halted,
+            row = dict(game=name, algorithm=algorithm, coordination=coordination, confidence=confidence, eps=eps,
+                       seed=seed, halted=o.halted,
                        reason=o.halt_reason, verification=o.verification_trials,
                        verification_failures=o.verification_failures, trials=o.trials, iterations=o.iterations,
                        v_star=o.v_star, v_pi=o.v_pi, gap=(o.v_star - o.v_pi) if o.v_star is not None else None,

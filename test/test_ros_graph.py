@@ -74,6 +74,25 @@ def test_ros_graph_and_in_process_engine_give_the_same_run(default_ros_run, tmp_
             assert np.array_equal(ros_tables[key], local_tables[key]), (robot, key)
 
 
+def test_the_graph_runs_the_confidence_widths_as_the_engine_does(tmp_path, liapq):
+    # confidence > 0: the learners play the optimistic joint action and label with the widths;
+    # every learner computes both from what the world published, the same as in-process
+    args = set_args([*TINY_RUN, "confidence=0.5", "max_trials=1000", "deployment_episodes=0"])
+    ros = liapq("launch", "--json", "--out", str(tmp_path / "ros"), *args, timeout=300)
+    assert ros.returncode == 0, graph_log_tail(ros.stderr)
+    local = liapq("train", "--json", "--out", str(tmp_path / "local"), *args, timeout=300)
+    assert local.returncode == 0, local.stderr
+    ros_rows = read_trials_csv(tmp_path / "ros" / "trials.csv")
+    local_rows = read_trials_csv(tmp_path / "local" / "trials.csv")
+    assert len(ros_rows) == len(local_rows) == 1000 and ros_rows == local_rows
+    for robot in (0, 1):
+        ros_tables = read_tables(tmp_path / "ros" / f"robot_{robot}_tables.npz")
+        local_tables = read_tables(tmp_path / "local" / f"robot_{robot}_tables.npz")
+        assert {"reward_low", "reward_high"} <= ros_tables.keys() == local_tables.keys()
+        for key in ros_tables:
+            assert np.array_equal(ros_tables[key], local_tables[key]), (robot, key)
+
+
 class _Recorder:
     """An rclpy node in the test process that records every topic of the graph."""
 

@@ -224,7 +224,8 @@ def learner_config_from_parameters(values: Mapping[str, Any], robot_index: int) 
         learning_rate_decay=values["learning_rate_decay"], exploration=values["exploration"],
         memory=values["memory"], sample_size=values["sample_size"], relaxation=values["relaxation"],
         relaxation_episodes=values["relaxation_episodes"], seed=values["seed"], labeling=values["labeling"],
-        verification_value_check=values["verification_value_check"], coordination=values["coordination"])
+        verification_value_check=values["verification_value_check"], coordination=values["coordination"],
+        confidence=values["confidence"])
 
 
 def budget_from_parameters(values: Mapping[str, Any]) -> Budget:

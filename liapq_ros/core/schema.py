@@ -168,6 +168,12 @@ SCHEMA: tuple[ParameterSpec, ...] = (
                   "plays its part of the joint action a shared convention picks: the lowest joint index among the "
                   "best) or adaptive_play (the paper: each learns its own reward and best-responds to its "
                   "adaptive-play beliefs)", choices=COORDINATIONS, **_GAME),
+    ParameterSpec("confidence", "double", 0.0, "kappa, coordination team with liapq: a width kappa * spread / "
+                  "sqrt(n) on every observed joint action's value (spread: its rewards' range plus gamma times its "
+                  "successors' value range, n its samples), added to the upper bounds of Definition 1 and taken from "
+                  "the chosen action's lower bound; while learning, the team also plays the convention's joint "
+                  "action over the optimistic values min(Q0, Q + width) when it does not explore; the same for "
+                  "every node (0: off)", minimum=0.0, maximum=10.0, **_GAME),
     ParameterSpec("verification_value_check", "bool", True, "LIAPQ: a verification run also fails when this "
                   "robot's mean discounted return over the frozen verification trials is more than eps/2 (and 2 "
                   "standard errors) below its V_j(s0), after 20 of them (false: arriving is enough)", (LEARNER,)),

@@ -75,6 +75,9 @@ def learner_arrays(learner: AdaptivePlayQLearner, extra_meta: dict | None = None
         "transitions": np.array(transitions, dtype=np.int64).reshape(-1, 5),
         "reward_sums": reward_sums, "solved": solved, "solved_at": solved_at, "relaxation_q": learner.relaxation_q,
     }
+    if records and records[0].reward_range is not None:     # coordination team with confidence > 0
+        arrays["reward_low"] = np.array([record.reward_range[0] for record in records]).reshape(shape)
+        arrays["reward_high"] = np.array([record.reward_range[1] for record in records]).reshape(shape)
     meta["sha256"] = arrays_digest(arrays)
     arrays["meta"] = np.frombuffer(json.dumps(meta, default=int).encode(), dtype=np.uint8)
     return arrays
@@ -157,6 +160,7 @@ def saved_config(meta: dict) -> LearnerConfig:
     """
     config = dict(meta["config"])
     config.setdefault("coordination", "adaptive_play")
+    config.setdefault("confidence", 0.0)
     return LearnerConfig(**config)
 
 
@@ -198,6 +202,11 @@ def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
                 record.history.record(other)
         record.new_successor_probability[...] = arrays["new_successor_probability"][i]
         record.reward_sums[...] = arrays["reward_sums"][i]
+        if record.reward_range is not None:
+            if "reward_low" not in arrays:
+                raise ValueError(f"{path}: has no reward ranges (reward_low, reward_high), which confidence > 0 needs")
+            record.reward_range[0][...] = arrays["reward_low"][i]
+            record.reward_range[1][...] = arrays["reward_high"][i]
         learner.records[state] = record
     for i, own, nxt, other, count in arrays["transitions"].tolist():
         learner.records[int(states[i])].transitions[own].setdefault(nxt, {})[other] = count

@@ -96,6 +96,8 @@ class TeamCoordination:
         #: per state, max of Q0 over the others' actions for every robot's every action (robots, 4)
         self._unlearned_highest: dict[int, np.ndarray] = {}
         self._team_size = n
+        #: kappa of the confidence widths (``confidence``; 0: off, every run as without it)
+        self._confidence = config.confidence
 
     # -- the team's values -----------------------------------------------------------------
     def team_relaxation(self, state: int) -> np.ndarray:
@@ -192,7 +194,10 @@ class TeamCoordination:
         return self._unlearned_entry(state)[0]
 
     def empty_record(self, q: np.ndarray) -> StateRecord:
-        return StateRecord(q, self._memory, team_size=self._team_size)
+        record = StateRecord(q, self._memory, team_size=self._team_size)
+        if self._confidence:
+            record.reward_range = (np.full(q.shape, math.inf), np.full(q.shape, -math.inf))
+        return record
 
     def _restored(self) -> None:
         """Rebuild what the tables do not save: the successors seen after each robot's action."""
@@ -237,7 +242,52 @@ class TeamCoordination:
             draws = self._draws = draws_for(self.rng)
         if draws.random() < self._exploration:
             return draws.integer(NUM_ACTIONS)
+        if self._confidence:
+            record = self.records.get(state)
+            if record is not None:
+                return self.optimistic_choice(state, record) // self.num_other_actions
         return self.greedy_action(state)
+
+    def confidence_widths(self, record: StateRecord) -> np.ndarray:
+        """
+        Return kappa * spread / sqrt(n) of every joint action (flat a_j * K + a_-j; 0 where none was observed).
+
+        spread = (highest - lowest reward seen after it) + gamma (highest - lowest V(s') of the
+        successors seen after it, V = 0 at the terminal state): the range of its samples'
+        backups r + gamma V(s'). A pure function of the record and the current values (minima and
+        maxima, the same in every learner whatever the order of its tables).
+        """
+        widths = np.zeros(record.q.size)
+        low, high = record.reward_range
+        low, high = low.reshape(-1), high.reshape(-1)
+        updates = record.updates.reshape(-1)
+        terminal, width, best_value = self._terminal, self.num_other_actions, self.best_value
+        value_low: dict[int, float] = {}
+        value_high: dict[int, float] = {}
+        for own, successors in enumerate(record.transitions):
+            row = own * width
+            for nxt, others in successors.items():
+                v = 0.0 if nxt == terminal else best_value(nxt)
+                for other in others:
+                    key = row + other
+                    seen = value_low.get(key)
+                    if seen is None:
+                        value_low[key] = value_high[key] = v
+                    elif v < seen:
+                        value_low[key] = v
+                    elif v > value_high[key]:
+                        value_high[key] = v
+        kappa, gamma = self._confidence, self._discount
+        for key, lowest in value_low.items():
+            spread = (high.item(key) - low.item(key)) + gamma * (value_high[key] - lowest)
+            widths[key] = kappa * spread / math.sqrt(updates.item(key))
+        return widths
+
+    def optimistic_choice(self, state: int, record: StateRecord) -> int:
+        """Return the convention's joint action (flat index) over min(Q0, Q + width): ``confidence``'s play."""
+        q = record.q
+        optimistic = np.minimum(self._unlearned_entry(state)[0], q + self.confidence_widths(record).reshape(q.shape))
+        return self._choose(optimistic)
 
     def play(self, state: int) -> int:
         """Return a deployed robot's action: its part of the convention's joint action (no draw)."""
@@ -273,6 +323,12 @@ class TeamCoordination:
         self._update_choice(record, own, others, old, new)
         reward_sums = record.reward_sums
         reward_sums[own, others] = reward_sums.item(own, others) + reward
+        if self._confidence:
+            low, high = record.reward_range
+            if reward < low.item(own, others):
+                low[own, others] = reward
+            if reward > high.item(own, others):
+                high[own, others] = reward
         successors = record.transitions[own]
         seen = successors.get(next_state)
         if seen is None:
@@ -319,8 +375,17 @@ class TeamLabeling:
         if record is None:
             return highest_q0.copy(), np.full(highest_q0.shape, self.lowest_utility)    # Pr = 1
         pr = record.new_successor_probability
-        known = (1.0 - pr) * record.q.reshape(-1)[groups].max(axis=2)
-        return known + pr * highest_q0, known + pr * self.lowest_utility
+        q = record.q.reshape(-1)
+        known = (1.0 - pr) * q[groups].max(axis=2)
+        if not self._confidence:
+            return known + pr * highest_q0, known + pr * self.lowest_utility
+        # the widths: each joint action's value at most min(Q0, Q + width) in the upper bounds, the
+        # chosen one's at least Q - width in the lower bounds (only the chosen actions' are read)
+        widths = self.confidence_widths(record)
+        optimistic = np.minimum(self._unlearned_entry(state)[0].reshape(-1), q + widths)
+        upper = (1.0 - pr) * optimistic[groups].max(axis=2) + pr * highest_q0
+        lower = known - (1.0 - pr) * widths.item(self._choice(record)) + pr * self.lowest_utility
+        return upper, lower
 
     def action_bounds(self, state: int) -> tuple[np.ndarray, np.ndarray]:
         """Robot j's row of :meth:`robot_bounds`: (upper, lower) of its own actions."""
@@ -331,6 +396,8 @@ class TeamLabeling:
         record = self.records.get(state)
         if record is None:
             return self._compute_summary(state, None)
+        if self._confidence:        # the widths read the successors' values: nothing to keep
+            return self._compute_summary(state, record)
         summary = record.summary
         if summary is None:
             summary = record.summary = self._compute_summary(state, record)

@@ -86,6 +86,7 @@ class RunSpec:
     coordination: str = LearnerConfig.coordination   # team | adaptive_play
     verification_trials: int = DEFAULT_VERIFICATION_TRIALS   # 0: the paper's halt
     verification_value_check: bool = LearnerConfig.verification_value_check   # the learners' value check
+    confidence: float = LearnerConfig.confidence     # kappa of the team's confidence widths (0: off)
     deployment_episodes: int = DEFAULT_DEPLOYMENT_EPISODES
     team_picture: bool = False        # draw the learned team (figures/teams/<key>.png beside data/)
 
@@ -101,7 +102,8 @@ class RunSpec:
             smoothing=self.smoothing, learning_rate=self.learning_rate,
             learning_rate_decay=self.learning_rate_decay, exploration=self.exploration,
             memory=self.memory, sample_size=self.sample_size, seed=self.seed, labeling=self.labeling,
-            verification_value_check=self.verification_value_check, coordination=self.coordination)
+            verification_value_check=self.verification_value_check, coordination=self.coordination,
+            confidence=self.confidence)
             for j in range(num_robots))
 
     def run_config(self) -> RunConfig:
@@ -122,10 +124,17 @@ class RunSpec:
         return (self.width * self.height) ** self.num_robots
 
     def to_dict(self) -> dict:
-        """Return the fields; ``verification_value_check`` only when set (the digests of runs made before it)."""
+        """
+        Return the fields.
+
+        ``verification_value_check`` only when set, ``confidence`` only when not 0: the digests
+        of the runs made before them stay what they were.
+        """
         fields = asdict(self)
         if not fields["verification_value_check"]:
             del fields["verification_value_check"]
+        if not fields["confidence"]:
+            del fields["confidence"]
         return fields
 
 
