@@ -32,6 +32,15 @@ trials. For each robot k (every learner tests all of them):
   belief about the others left to threshold: ``delta`` is not used), in increasing order;
 * the Bellman test and the backups of ``labeling = bellman`` on the team's empirical model.
 
+With ``confidence`` = kappa > 0 (off by default) every observed joint action's value gets a width
+kappa * spread / sqrt(n), spread the range of its samples' backups (its rewards' range plus
+gamma times its successors' value range), n its samples: Definition 1's upper bounds use
+min(Q0, Q + width), the chosen action's lower bound Q - width, and while learning the team plays
+the convention's joint action over those optimistic values when it does not explore, so the
+samples go where the test needs them. Definition 1's bound covers the successors not seen
+yet; the width covers an estimate made from an unlucky sample of those that were
+(docs/coordination.md, the pocket's miss).
+
 For every learner to compute the same floats, each computation is the same in every
 robot whatever its own index: the initial values sum the robots' relaxation values in
 robot order, the model's expected values are exactly rounded sums (``math.fsum``, which
