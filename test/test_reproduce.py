@@ -89,6 +89,8 @@ def test_report_sections_and_claims(quick_out):
     for row in rows:
         verdict = re.search(r"\*\*([a-z ]+)\*\*", row).group(1)
         assert verdict in VERDICTS, row
+    confidence = text.split("### Confidence widths (`confidence: 0.5`, ε = 0.01, not the default)")[1].split("\n## ")[0]
+    assert "| pocket/liapq-eps0.01 |" in confidence and "| pocket/liapq-eps0.01-confidence0.5 |" in confidence
 
 
 @pytest.mark.ros
@@ -264,6 +266,13 @@ def test_plan_full_and_quick_shapes():
     assert {s.success_probability for s in only2 if s.group != "scale"} == {0.99}
     quick = quick_specs()
     assert len({s.seed for s in quick if s.group == "figures"}) == 3
+    # the confidence widths beside the default at eps = 0.01, on the two-robot scenarios
+    confident = [s for s in full if s.group == "coordination-confidence"]
+    assert len(confident) == 3 * 10 and {s.setting.split("/")[0] for s in confident} == {"corridor", "door", "pocket"}
+    assert {(s.confidence, s.epsilon, s.coordination) for s in confident} == {(0.5, 0.01, "team")}
+    assert "confidence" in confident[0].to_dict() and "confidence" not in figures[0].to_dict()   # older keys kept
+    quick_confident = [s.setting for s in quick if s.group == "coordination-confidence"]
+    assert quick_confident == ["pocket/liapq-eps0.01-confidence0.5"] * 2
 
 
 def test_the_cache_keeps_outcomes_of_this_engine_only(tmp_path, monkeypatch):

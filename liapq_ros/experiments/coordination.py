@@ -40,6 +40,12 @@ ABLATIONS = {name: {"liapq-eps0.1-bellman-only": {"labeling": RULES["default"]["
                     "liapq-eps0.1-adaptive-play": dict(RULES["default"], coordination="adaptive_play")}
              for name in ("corridor", "door")}
 
+#: The confidence widths (``confidence``, not the default) at eps = 0.01, where the default
+#: labeled a pocket seed on an unlucky sample of collisions (docs/coordination.md): these
+#: scenarios, with this kappa, beside the default's runs.
+CONFIDENCE_SCENARIOS = ("corridor", "door", "pocket")
+CONFIDENCE = 0.5
+
 
 def rule_name(rule: str) -> str:
     """Return the setting suffix of a stopping rule ('' for the default, '-paper')."""

@@ -12,7 +12,7 @@ import math
 from typing import Sequence
 
 from .analysis import GOOD_REACH, SettingStats, median, quality_match
-from .coordination import ABLATIONS, RULES, config_game, variant_games
+from .coordination import ABLATIONS, CONFIDENCE, CONFIDENCE_SCENARIOS, RULES, config_game, variant_games
 from .runs import RunOutcome, team_picture_name
 
 DEFAULT_RULE = RULES["default"]
@@ -176,6 +176,7 @@ def coordination_section(groups: dict, plan, figures_dir_name: str = "figures") 
         add("</details>")
         add("")
     L.extend(_ablation(groups))
+    L.extend(_confidence(groups))
     L.extend(_variants(groups, plan))
     L.extend(_paper_scenario(groups, plan))
     return L
@@ -209,6 +210,27 @@ def _ablation(groups: dict) -> list[str]:
         rows.append((f"{name}/liapq-eps0.1-paper", groups.get(("coordination", f"{name}/liapq-eps0.1-paper"))))
         for setting, stats in rows:
             if stats is not None:
+                L.append(setting_row(setting, stats))
+    L.append("")
+    return L
+
+
+def _confidence(groups: dict) -> list[str]:
+    confident = {setting: st for (group, setting), st in groups.items() if group == "coordination-confidence"}
+    if not confident:
+        return []
+    L = [f"### Confidence widths (`confidence: {CONFIDENCE:g}`, ε = 0.01, not the default)", "",
+         f"The default rule with `confidence: {CONFIDENCE:g}`: a width κ · spread / √n on every observed joint "
+         "action's value in Definition 1's bounds, and the team playing the convention's joint action over the "
+         "optimistic values while it learns ([coordination.md](coordination.md#confidence-widths-confidence-"
+         "measured-not-the-default)), beside the default's runs from the tables above.", "",
+         TABLE_HEAD[0], TABLE_HEAD[1]]
+    for name in CONFIDENCE_SCENARIOS:
+        default = groups.get(("coordination", f"{name}/liapq-eps0.01"))
+        if default is not None:
+            L.append(setting_row(f"{name}/liapq-eps0.01", default))
+        for setting, stats in sorted(confident.items()):
+            if setting.startswith(name + "/"):
                 L.append(setting_row(setting, stats))
     L.append("")
     return L
