@@ -25,6 +25,7 @@ import pytest
 
 from rosgraph_util import CONFIG, REPO, node_command
 
+from liapq_ros.core.errors import ParameterError
 from liapq_ros.core.game import GridGame
 from liapq_ros.core.learner import LearnerConfig, make_learner
 from liapq_ros.core.tables import load_checkpoint, remove_stale_temporaries, restore_learner, save_learner
@@ -214,6 +215,27 @@ def test_a_background_checkpoint_is_the_tables_when_it_was_taken_and_a_failed_on
         tables.wait()
     tables.wait()                           # said once
     tables.poll()
+
+
+def test_a_checkpoint_from_before_a_game_parameter_existed_resumes_with_its_default(tmp_path):
+    # The node meta of a checkpoint names the game parameters of its day; ``confidence`` came later.
+    import json
+    tables = _tables(tmp_path / "run")
+    _, learner = _trained(tmp_path / "reference")
+    assert tables.save(learner, 4, False)
+    arrays = dict(np.load(tables.path))
+    meta = json.loads(arrays.pop("meta").tobytes())
+    del meta["node"]["game"]["confidence"]
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    np.savez(tables.path, **arrays)
+    twin = make_learner(_game(), LearnerConfig(robot_index=0, seed=1))
+    assert tables.resume(twin)["node"]["trial"] == 4
+    assert twin.records.keys() == learner.records.keys()
+    meta["node"]["game"]["confidence"] = 0.5            # another value than this node's: refused, named
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
+    np.savez(tables.path, **arrays)
+    with pytest.raises(ParameterError, match="resume: checkpoint .* another game"):
+        tables.resume(make_learner(_game(), LearnerConfig(robot_index=0, seed=1)))
 
 
 class _HangingTables:

@@ -12,6 +12,7 @@ from pathlib import Path
 from ..core.errors import OutputWriteError, ParameterError
 from ..core.learner import LabeledAdaptivePlayQLearner
 from ..core.parameters import game_signature
+from ..core.schema import GAME_PARAMETERS, SPECS
 from ..core.results import check_output_dir, learner_table_path
 from ..core.tables import load_learner, remove_stale_temporaries, restore_learner, save_learner
 
@@ -91,6 +92,9 @@ class LearnerTables:
         except ValueError as exc:
             raise ParameterError("resume", f"checkpoint {exc}") from None
         saved_game = meta.get("node", {}).get("game")
+        if saved_game is not None:
+            # a game parameter added since the file was written had its default then
+            saved_game = {**{name: SPECS[name].default for name in GAME_PARAMETERS}, **saved_game}
         if saved_game is not None and saved_game != json.loads(json.dumps(game_signature(self.values))):
             raise ParameterError("resume", f"checkpoint {path} was saved for another game ({saved_game})")
         self.logger.info(f"resumed from {path}: {learner.stats.trials} trials, {learner.stats.iterations} "
