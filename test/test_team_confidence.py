@@ -141,6 +141,36 @@ def test_confidence_tables_go_to_disk_and_back_with_their_reward_ranges(tmp_path
         assert loaded.summary(state) == original.summary(state)
 
 
+def test_the_widths_kept_on_a_record_follow_its_samples_and_its_successors_values():
+    # A record keeps its widths with its samples' count and the V(s') they came from: a new
+    # sample of it, or a successor whose value moved, must give what a fresh computation gives.
+    game = door_game()
+    s0 = game.start_state
+    [learner] = team(game, confidence=0.5)[:1]
+    joint = game.encode_action([E, S])
+    moved = game.encode_cells([game.cell_index((1, 0)), game.cell_index((2, 0))])
+
+    def fresh(record):
+        kept, record.widths = record.widths, None
+        widths = learner.confidence_widths(record)
+        record.widths = kept
+        return widths
+
+    for reward, nxt in ((-0.04, moved), (-0.17, s0)):
+        learner.observe(s0, joint, reward, nxt)
+    record = learner.records[s0]
+    first = learner.confidence_widths(record)
+    assert learner.confidence_widths(record) is first               # kept: nothing changed
+    learner.observe(s0, joint, -0.04, moved)                         # a new sample
+    assert np.array_equal(learner.confidence_widths(record), fresh(record)) and record.widths[2] is not first
+    second = learner.confidence_widths(record)
+    for _ in range(3):
+        for every in range(game.num_joint_actions):
+            learner.observe(moved, every, -0.3, moved)      # V(moved) falls, s0's record unchanged
+    assert not np.array_equal(fresh(record), second)
+    assert np.array_equal(learner.confidence_widths(record), fresh(record))
+
+
 @pytest.mark.parametrize("changes", [dict(coordination="adaptive_play"), dict(algorithm="iapq")])
 def test_confidence_without_the_team_or_labeling_is_refused_with_its_name(changes):
     with pytest.raises(ParameterError) as error:

@@ -23,7 +23,7 @@ class StateRecord:
 
     __slots__ = ("q", "updates", "total_updates", "history", "new_successor_probability", "transitions",
                  "reward_sums", "summary", "utilities", "greedy_successors", "choice",
-                 "robot_successors", "expected", "reward_range")
+                 "robot_successors", "expected", "reward_range", "widths")
 
     def __init__(self, initial_q: np.ndarray, memory: int, team_size: int = 0):
         self.q = initial_q.copy()                                   # Q_j(s, a_j, a_-j)
@@ -49,6 +49,8 @@ class StateRecord:
         self.expected: "tuple[int, list[tuple[int, float]], dict[int, float]] | None" = None
         # coordination = team with confidence > 0: (lowest, highest) reward seen after each (a_j, a_-j)
         self.reward_range: "tuple[np.ndarray, np.ndarray] | None" = None
+        # ... and the confidence widths, cached: (total_updates, [(s', V(s'))], widths)
+        self.widths: "tuple[int, list[tuple[int, float]], np.ndarray] | None" = None
 
 
 class LabelingSummary(NamedTuple):

@@ -264,19 +264,35 @@ class TeamCoordination:
         spread = (highest - lowest reward seen after it) + gamma (highest - lowest V(s') of the
         successors seen after it, V = 0 at the terminal state): the range of its samples'
         backups r + gamma V(s'). A pure function of the record and the current values (minima and
-        maxima, the same in every learner whatever the order of its tables).
+        maxima, the same in every learner whatever the order of its tables). Kept on the record
+        with the samples' count and the V(s') it came from, and reused while those are unchanged
+        (read-only: do not modify it).
         """
+        best_value = self.best_value
+        cached = record.widths
+        if cached is not None and cached[0] == record.total_updates:
+            for nxt, v in cached[1]:
+                if best_value(nxt) != v:
+                    break
+            else:
+                return cached[2]
         widths = np.zeros(record.q.size)
         low, high = record.reward_range
         low, high = low.reshape(-1), high.reshape(-1)
         updates = record.updates.reshape(-1)
-        terminal, width, best_value = self._terminal, self.num_other_actions, self.best_value
+        terminal, width = self._terminal, self.num_other_actions
+        values: dict[int, float] = {}                  # V(s') of every non-terminal successor
         value_low: dict[int, float] = {}
         value_high: dict[int, float] = {}
         for own, successors in enumerate(record.transitions):
             row = own * width
             for nxt, others in successors.items():
-                v = 0.0 if nxt == terminal else best_value(nxt)
+                if nxt == terminal:
+                    v = 0.0
+                else:
+                    v = values.get(nxt)
+                    if v is None:
+                        v = values[nxt] = best_value(nxt)
                 for other in others:
                     key = row + other
                     seen = value_low.get(key)
@@ -290,6 +306,8 @@ class TeamCoordination:
         for key, lowest in value_low.items():
             spread = (high.item(key) - low.item(key)) + gamma * (value_high[key] - lowest)
             widths[key] = kappa * spread / math.sqrt(updates.item(key))
+        widths.flags.writeable = False
+        record.widths = (record.total_updates, list(values.items()), widths)
         return widths
 
     def optimistic_choice(self, state: int, record: StateRecord) -> int:
