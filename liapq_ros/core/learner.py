@@ -45,7 +45,7 @@ from .draws import NumpyDraws, draws_for
 from .game import NUM_ACTIONS, GridGame
 from .protocol import NO_ACTION, NO_STATE, ActionReply, StepObservation, TrialKind, TrialReport
 from .reachable import ReachableStates
-from .records import LabelingSummary, StateRecord
+from .records import LabelingSummary, StateRecord, kept_for
 from .relaxation import relaxation_of
 from .team_learner import TeamCoordination, TeamLabeling
 from .schedules import SearchThenConverge
@@ -703,13 +703,8 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         are what they were; do not modify the dict.
         """
         cached = record.expected
-        if cached is not None and cached[0] == record.total_updates:
-            value_of = self._value_of
-            for nxt, v in cached[1]:
-                if value_of(nxt) != v:
-                    break
-            else:
-                return cached[2]
+        if kept_for(cached, record.total_updates, self._value_of):
+            return cached[2]
         values, expected = self._model_expected_values(record)
         # A pure function of the counts and the successors' values: kept with both.
         record.expected = (record.total_updates, values, expected)

@@ -53,6 +53,22 @@ class StateRecord:
         self.widths: "tuple[int, list[tuple[int, float]], np.ndarray] | None" = None
 
 
+def kept_for(cached: tuple | None, total_updates: int, value_of) -> bool:
+    """
+    Tell whether a record's cache ``(total_updates, [(s', V(s'))], ...)`` is still of its counts and values.
+
+    The model's expected values and the confidence widths are pure functions of a state's
+    counts (which change only with ``total_updates``) and its successors' values: kept with
+    both, and reused while ``value_of(s')`` still gives every V(s') they came from.
+    """
+    if cached is None or cached[0] != total_updates:
+        return False
+    for nxt, v in cached[1]:
+        if value_of(nxt) != v:
+            return False
+    return True
+
+
 class LabelingSummary(NamedTuple):
     """What Definition 1 needs of one state, cached until the state changes."""
 

@@ -60,7 +60,7 @@ import numpy as np
 from .adaptive_play import TIE_TOLERANCE
 from .draws import draws_for
 from .game import NUM_ACTIONS, GridGame
-from .records import LabelingSummary, StateRecord
+from .records import LabelingSummary, StateRecord, kept_for
 from .relaxation import relaxation_of
 
 
@@ -270,12 +270,8 @@ class TeamCoordination:
         """
         best_value = self.best_value
         cached = record.widths
-        if cached is not None and cached[0] == record.total_updates:
-            for nxt, v in cached[1]:
-                if best_value(nxt) != v:
-                    break
-            else:
-                return cached[2]
+        if kept_for(cached, record.total_updates, best_value):
+            return cached[2]
         widths = np.zeros(record.q.size)
         low, high = record.reward_range
         low, high = low.reshape(-1), high.reshape(-1)
