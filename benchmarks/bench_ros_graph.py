@@ -27,7 +27,7 @@ the CPU time the processes used per round (user + system of every process of the
 start-up and teardown included) depends much less on it and is printed beside them.
 
     python benchmarks/bench_ros_graph.py [--trials 1500] [--algorithm iapq] [--baseline-seconds 10]
-                                         [--to-halt] [--single] [--json]
+                                         [--to-halt] [--single] [--set NAME=VALUE ...] [--json]
 
 Run it on an otherwise idle machine: both sides share the two cores with anything else.
 """
@@ -108,6 +108,8 @@ def main(argv=None) -> int:
     parser.add_argument("--baseline-seconds", type=float, default=10.0, help="each bare-loop measurement")
     parser.add_argument("--to-halt", action="store_true", help="also the paper scenario (LIAPQ) until it halts")
     parser.add_argument("--single", action="store_true", help="also the bare loop with the SingleThreadedExecutor")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="a parameter of both graph runs (repeatable), e.g. checkpoint_interval=100")
     parser.add_argument("--json", action="store_true", help="print one JSON object as well")
     args = parser.parse_args(argv)
     domain = random.SystemRandom().randint(1, 200)
@@ -118,9 +120,10 @@ def main(argv=None) -> int:
     results: dict = {"bare_before": bare()}
     if args.single:
         results["bare_single"] = bare("single")
-    results["steady"] = steady = measure_graph(domain, f"algorithm={args.algorithm}", f"max_trials={args.trials}")
+    steady_settings = [*args.set, f"algorithm={args.algorithm}", f"max_trials={args.trials}"]
+    results["steady"] = steady = measure_graph(domain, *steady_settings)
     if args.to_halt:
-        results["to_halt"] = measure_graph(domain)
+        results["to_halt"] = measure_graph(domain, *args.set)
     results["bare_after"] = bare()
     before, after = results["bare_before"], results["bare_after"]
     base = results["bare"] = (before["rounds_per_s"] + after["rounds_per_s"]) / 2

@@ -182,7 +182,7 @@ SCHEMA: tuple[ParameterSpec, ...] = (
                   choices=MODES),
     ParameterSpec("tables_dir", "string", "", "mode play: the directory with robot_<index>_tables.npz "
                   "('': output_dir)", (LEARNER,)),
-    ParameterSpec("checkpoint_interval", "int", 100, "Save the learner's tables to output_dir every this "
+    ParameterSpec("checkpoint_interval", "int", 1000, "Save the learner's tables to output_dir every this "
                   "many trials (0: only at halt and on SIGINT/SIGTERM); live-tunable", (LEARNER,), 0, 2**62,
                   read_only=False),
     ParameterSpec("resume", "bool", False, "At start, continue from the checkpoint "
