@@ -267,9 +267,10 @@ def estimated_cost(spec: RunSpec) -> float:
         return (67.0 if spec.algorithm == "iapq" else 87.0) * states / 1000     # a trial budget
     if spec.group == "scale":
         return (spec.max_iterations or 1e6) / 1e5 * (2.0 if spec.num_robots == 2 else 17.0)
-    if spec.algorithm == "liapq":       # the paper's grid: ~28 s (p 0.99, epsilon 0.1) to ~270 s (p 0.8, 0.01)
-        # the team learner's (the default's) runs grow faster with 1/epsilon: at p 0.8 ~95-190 s at
-        # epsilon 0.1 and ~515-620 s at 0.01, 1.7M iterations (2026-12-24's reproduction)
+    if spec.algorithm == "liapq":
+        # The paper's grid. Adaptive play: ~28 s (p 0.99, epsilon 0.1) to ~270 s (p 0.8, 0.01). The team
+        # learner's (the default's) runs grow faster with 1/epsilon: at p 0.8 ~95-190 s at epsilon 0.1,
+        # ~515-620 s at 0.01 (1.7M iterations; 2026-12-24's reproduction).
         exponent = 0.74 if spec.coordination == "team" else 0.45
         cost = 9.8 / 0.1 ** 0.45 * (spec.epsilon / 0.1) ** -exponent
         cost *= (3.5 if spec.success_probability < 0.9 else 1.0) * states / 4096
