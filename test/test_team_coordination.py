@@ -63,6 +63,30 @@ def test_the_initial_values_are_the_mean_of_every_robots_relaxation():
             assert table[joint] == (relaxations[0][cells[0], a0] + relaxations[1][cells[1], a1]) / 2
 
 
+def test_apq_team_learners_start_from_zeros_and_learn_otherwise_than_iapq():
+    # The reproduction's "initialization gives a gain" compares APQ with IAPQ: with the team
+    # learner APQ once started from the relaxation too, and its runs were IAPQ's.
+    game = door_game()
+    s0 = game.start_state
+    for learner in team(game, "apq"):
+        assert not joint_table(learner, s0).any()
+        assert learner.utilities(s0) == [0.0] * 4
+    for learner in team(game, "iapq"):
+        assert joint_table(learner, s0).max() < 0.0          # every step costs: the relaxation is negative
+
+    def run(algorithm):
+        config = RunConfig(game=game, learners=tuple(LearnerConfig(robot_index=j, algorithm=algorithm, seed=3,
+                                                                     coordination="team") for j in range(2)),
+                           world_seed=3, budget=Budget(max_trials=30), deployment_episodes=0)
+        engine = Engine(config)
+        engine.run(compute_optimum=False)
+        return engine.referee.iterations, joint_table(engine.learners[0], s0)
+
+    apq_iterations, apq_q = run("apq")
+    iapq_iterations, iapq_q = run("iapq")
+    assert apq_iterations != iapq_iterations or not np.array_equal(apq_q, iapq_q)
+
+
 def test_one_update_by_hand_learns_the_team_reward_with_the_max_over_joint_actions():
     game = door_game()
     s0 = game.start_state

@@ -107,6 +107,8 @@ class TeamCoordination:
         self._team_size = n
         #: kappa of the confidence widths (``confidence``; 0: off, every run as without it)
         self._confidence = config.confidence
+        #: IAPQ and LIAPQ start from the relaxation (Q0); APQ from zeros, as the adaptive-play learner
+        self._initialized = config.algorithm != "apq"
 
     # -- the team's values -----------------------------------------------------------------
     def team_relaxation(self, state: int) -> np.ndarray:
@@ -118,10 +120,11 @@ class TeamCoordination:
         return total / self._team_size
 
     def _unlearned_entry(self, state: int) -> tuple[np.ndarray, list[float], int, float]:
-        """(Q0, utilities, choice, max of the utilities) of a state without a record, cached."""
+        """(initial Q, utilities, choice, max of the utilities) of a state without a record, cached."""
         entry = self._unlearned.get(state)
         if entry is None:
-            q0 = self.team_relaxation(state)
+            q0 = (self.team_relaxation(state) if self._initialized
+                  else np.zeros((NUM_ACTIONS, self.num_other_actions)))
             q0.flags.writeable = False
             utilities = q0.max(axis=1).tolist()
             entry = self._unlearned[state] = (q0, utilities, self._choose(q0), max(utilities))
