@@ -75,9 +75,10 @@ def test_apq_team_learners_start_from_zeros_and_learn_otherwise_than_iapq():
         assert joint_table(learner, s0).max() < 0.0          # every step costs: the relaxation is negative
 
     def run(algorithm):
-        config = RunConfig(game=game, learners=tuple(LearnerConfig(robot_index=j, algorithm=algorithm, seed=3,
-                                                                     coordination="team") for j in range(2)),
-                           world_seed=3, budget=Budget(max_trials=30), deployment_episodes=0)
+        learners = tuple(LearnerConfig(robot_index=j, algorithm=algorithm, seed=3, coordination="team")
+                         for j in range(2))
+        config = RunConfig(game=game, learners=learners, world_seed=3, budget=Budget(max_trials=30),
+                           deployment_episodes=0)
         engine = Engine(config)
         engine.run(compute_optimum=False)
         return engine.referee.iterations, joint_table(engine.learners[0], s0)

@@ -120,7 +120,7 @@ class TeamCoordination:
         return total / self._team_size
 
     def _unlearned_entry(self, state: int) -> tuple[np.ndarray, list[float], int, float]:
-        """(initial Q, utilities, choice, max of the utilities) of a state without a record, cached."""
+        """Return (initial Q, utilities, choice, max of the utilities) of a state without a record, cached."""
         entry = self._unlearned.get(state)
         if entry is None:
             q0 = (self.team_relaxation(state) if self._initialized
