@@ -10,7 +10,7 @@ the team never arrives, and the paper's labeling certifies it (docs/coordination
 Here every learner learns the same thing from the same observations, and so holds the
 same table: the team's Q(s, a) of the mean reward over joint actions, initialized with the
 mean of all robots' relaxation values (an upper bound of the team's values, as Q*_j is of
-robot j's), updated with the target r + gamma max_a' Q(s', a'). A convention picks the
+robot j's; APQ starts from zeros), updated with the target r + gamma max_a' Q(s', a'). A convention picks the
 joint action: the one with the lowest joint index among the maxima of Q(s, .). Robot j
 plays its own part of it (with exploration while it learns): no robot needs to guess what
 the others will do, because each one computes the same choice. This is team Q-learning
