@@ -133,9 +133,10 @@ class AdaptivePlayQLearner:
         if relaxation_q is None:
             relaxation_q = compute_relaxation(game, config)
         self.relaxation_q = relaxation_q                              # Q*_j(s_j, a_j), (cells, 4)
-        initialized = config.algorithm != "apq"
+        #: IAPQ and LIAPQ start from the relaxation, APQ from zeros (the team learner reads it too)
+        self.initialized = config.algorithm != "apq"
         self._initial_rows = (np.repeat(relaxation_q[:, :, None], self.num_other_actions, axis=2)
-                              if initialized else np.zeros((game.num_cells, NUM_ACTIONS, self.num_other_actions)))
+                              if self.initialized else np.zeros((game.num_cells, NUM_ACTIONS, self.num_other_actions)))
         self.records: dict[int, StateRecord] = {}
         self.stats = LearnerStatistics()
         self._verification_transitions: list[tuple[int, int, float, int]] = []

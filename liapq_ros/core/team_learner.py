@@ -107,8 +107,6 @@ class TeamCoordination:
         self._team_size = n
         #: kappa of the confidence widths (``confidence``; 0: off, every run as without it)
         self._confidence = config.confidence
-        #: IAPQ and LIAPQ start from the relaxation (Q0); APQ from zeros, as the adaptive-play learner
-        self._initialized = config.algorithm != "apq"
 
     # -- the team's values -----------------------------------------------------------------
     def team_relaxation(self, state: int) -> np.ndarray:
@@ -123,7 +121,7 @@ class TeamCoordination:
         """Return (initial Q, utilities, choice, max of the utilities) of a state without a record, cached."""
         entry = self._unlearned.get(state)
         if entry is None:
-            q0 = (self.team_relaxation(state) if self._initialized
+            q0 = (self.team_relaxation(state) if self.initialized
                   else np.zeros((NUM_ACTIONS, self.num_other_actions)))
             q0.flags.writeable = False
             utilities = q0.max(axis=1).tolist()
