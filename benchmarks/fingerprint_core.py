@@ -41,11 +41,20 @@ trials before the halt) with the paper's adaptive play (the default until 2026-1
 * ``corridor_liapq_default``: config/corridor.yaml's game (7 x 3, one-cell corridor), 6000 trials
 * ``three_6x6_liapq_default``: the three-robot game above, 300 trials
 
-The defaults (``coordination = team``, core/team_learner.py):
+The team learner (``coordination = team``, core/team_learner.py) without the confidence
+widths (``confidence = 0``, the default from 2026-12-24 until the widths):
 
-* ``paper_liapq_team``: the paper scenario, 3000 trials; ``paper_iapq_team``: IAPQ, 500 trials
+* ``paper_liapq_team``: the paper scenario, 3000 trials
 * ``corridor_liapq_team``: the corridor, 3000 trials
 * ``three_6x6_liapq_team``: the three-robot game, 300 trials
+
+The defaults (``coordination = team``, ``confidence = 1``):
+
+* ``paper_iapq_team`` / ``paper_apq_team``: IAPQ / APQ, 500 trials (no labeling: no widths)
+* ``paper_liapq_widths``: the paper scenario, 3000 trials
+* ``corridor_liapq_widths``: the corridor, 3000 trials
+* ``door3_liapq_widths``: config/door_three_robots.yaml's game (3 x 5, a wall with a door, three
+  robots), 1000 trials (on the 6 x 6 three-robot game the widths change nothing in 2000 trials)
 """
 
 from __future__ import annotations
@@ -71,7 +80,7 @@ PAPER_GOALS = ((7, 4), (0, 4))
 
 
 #: Trial counts of ``--quick`` where they differ from the full run.
-QUICK_TRIALS = {"paper_apq": 50}
+QUICK_TRIALS = {"paper_apq": 50, "paper_apq_team": 50}
 
 
 #: The paper's rule: Definition 1 alone, the halt at Definition 3, the paper's adaptive play.
@@ -79,10 +88,12 @@ PAPER_RULE = {"labeling": "paper", "verification_trials": 0, "coordination": "ad
 #: The default rule (core/learner.py, core/referee.py): the schema's defaults.
 #: (``if name in SPECS``: bench_core's child imports this module beside an older engine for
 #: :func:`fingerprint` alone, whose schema may lack a parameter.)
-RULE_PARAMETERS = ("labeling", "verification_trials", "verification_value_check", "coordination")
+RULE_PARAMETERS = ("labeling", "verification_trials", "verification_value_check", "coordination", "confidence")
 DEFAULT_RULE = {name: SPECS[name].default for name in RULE_PARAMETERS if name in SPECS}
 #: The default stopping rule with the paper's adaptive play (the default before 2026-12-24).
 ADAPTIVE_PLAY_RULE = dict(DEFAULT_RULE, coordination="adaptive_play")
+#: The team learner without confidence widths (the default on 2026-12-24 before the widths).
+TEAM_RULE = dict(DEFAULT_RULE, confidence=0.0) if "confidence" in SPECS else DEFAULT_RULE
 
 
 def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int, dict]]:
@@ -90,6 +101,8 @@ def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int, dict]]
     paper = GridGame(8, 8, PAPER_STARTS, PAPER_GOALS, success_probability=0.99)
     paper_08 = GridGame(8, 8, PAPER_STARTS, PAPER_GOALS, success_probability=0.8)
     three = GridGame(6, 6, ((0, 0), (5, 0), (0, 5)), ((5, 3), (0, 3), (5, 5)), success_probability=0.99)
+    door3 = GridGame(3, 5, ((0, 0), (2, 0), (1, 4)), ((2, 4), (0, 4), (1, 0)), obstacles=frozenset({(0, 2), (2, 2)}),
+                     success_probability=0.9)
     corridor = GridGame(7, 3, ((0, 1), (6, 1)), ((6, 1), (0, 1)),
                         obstacles=frozenset({(2, 0), (3, 0), (4, 0), (2, 2), (3, 2), (4, 2)}), success_probability=0.95)
     full = {
@@ -101,10 +114,14 @@ def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int, dict]]
         "paper_liapq_default": (paper, "liapq", 3000, ADAPTIVE_PLAY_RULE),
         "corridor_liapq_default": (corridor, "liapq", 6000, ADAPTIVE_PLAY_RULE),
         "three_6x6_liapq_default": (three, "liapq", 300, ADAPTIVE_PLAY_RULE),
-        "paper_liapq_team": (paper, "liapq", 3000, DEFAULT_RULE),
+        "paper_liapq_team": (paper, "liapq", 3000, TEAM_RULE),
         "paper_iapq_team": (paper, "iapq", 500, DEFAULT_RULE),
-        "corridor_liapq_team": (corridor, "liapq", 3000, DEFAULT_RULE),
-        "three_6x6_liapq_team": (three, "liapq", 300, DEFAULT_RULE),
+        "corridor_liapq_team": (corridor, "liapq", 3000, TEAM_RULE),
+        "three_6x6_liapq_team": (three, "liapq", 300, TEAM_RULE),
+        "paper_apq_team": (paper, "apq", 500, DEFAULT_RULE),
+        "paper_liapq_widths": (paper, "liapq", 3000, DEFAULT_RULE),
+        "corridor_liapq_widths": (corridor, "liapq", 3000, DEFAULT_RULE),
+        "door3_liapq_widths": (door3, "liapq", 1000, DEFAULT_RULE),
     }
     if not quick:
         return full
@@ -114,7 +131,7 @@ def scenarios(quick: bool = False) -> dict[str, tuple[GridGame, str, int, dict]]
 
 def make_engine(game: GridGame, algorithm: str, trials: int, rule: dict, seed: int = 1) -> Engine:
     """Return the engine of one scenario (no deployment episodes: the fingerprint is of learning)."""
-    extra = {"coordination": rule["coordination"]} if "coordination" in rule else {}
+    extra = {name: rule[name] for name in ("coordination", "confidence") if name in rule}
     learners = tuple(LearnerConfig(j, algorithm=algorithm, seed=seed, labeling=rule["labeling"],
                                    verification_value_check=rule.get("verification_value_check", False), **extra)
                      for j in range(game.num_robots))

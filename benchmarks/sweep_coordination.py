@@ -9,7 +9,7 @@ of ``coordination: team`` came from it::
 
     PYTHONPATH=. python benchmarks/sweep_coordination.py OUT.jsonl team 0.01 1,2,3,4,5,6,7,8,9,10 corridor door
     ALG=iapq MAX_TRIALS=30000 PYTHONPATH=. python benchmarks/sweep_coordination.py OUT.jsonl team 0.1 1,2 door
-    CONFIDENCE=0.5 PYTHONPATH=. python benchmarks/sweep_coordination.py OUT.jsonl team 0.01 1,2,3 pocket
+    CONFIDENCE=0 PYTHONPATH=. python benchmarks/sweep_coordination.py OUT.jsonl team 0.01 1,2,3 pocket
 
 Arguments: the output file (appended to), ``coordination`` (team | adaptive_play), epsilon,
 the seeds, then games: a ``config/<name>.yaml`` scenario (``paper`` is ``paper_p099``) or a
@@ -29,6 +29,7 @@ from pathlib import Path
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from liapq_ros.core.learner import LearnerConfig  # noqa: E402
 from liapq_ros.experiments.coordination import config_game, coordination_spec, variant_games  # noqa: E402
 from liapq_ros.experiments.runs import execute_run, with_seed  # noqa: E402
 
@@ -39,7 +40,7 @@ def main(argv: list[str]) -> int:
     seeds = [int(x) for x in argv[3].split(",")]
     algorithm = os.environ.get("ALG", "liapq")
     budget = {"max_trials": int(os.environ["MAX_TRIALS"])} if "MAX_TRIALS" in os.environ else {}
-    confidence = float(os.environ.get("CONFIDENCE", "0"))      # kappa of the team's confidence widths
+    confidence = float(os.environ.get("CONFIDENCE", LearnerConfig.confidence))   # kappa of the confidence widths
     variants = {v.name: v.game for v in variant_games()}
     for name in argv[4:]:
         game = config_game("paper_p099") if name == "paper" else variants.get(name) or config_game(name)

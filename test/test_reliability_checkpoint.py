@@ -109,8 +109,8 @@ def test_sigkill_while_writing_leaves_the_old_or_the_new_checkpoint(tmp_path, ro
     assert not _temporaries(path)
 
 
-def _trained(tmp_path) -> tuple[Path, object]:
-    learner = make_learner(_game(), LearnerConfig(robot_index=0, seed=1))
+def _trained(tmp_path, **config) -> tuple[Path, object]:
+    learner = make_learner(_game(), LearnerConfig(robot_index=0, seed=1, **config))
     rng = np.random.default_rng(0)
     for _ in range(500):
         state, nxt = (int(s) for s in rng.integers(learner.game.num_joint_states, size=2))
@@ -137,7 +137,7 @@ def test_a_damaged_checkpoint_is_refused_naming_the_file(tmp_path):
     with pytest.raises(ValueError, match="flipped.npz"):
         load_checkpoint(flipped)
     # Another learner configuration, or another game.
-    with pytest.raises(ValueError, match="saved for"):
+    with pytest.raises(ValueError, match=r"saved with other learner parameters: seed 1 \(here 2\)"):
         restore_learner(make_learner(_game(), LearnerConfig(robot_index=0, seed=2)), path)
     small = GridGame.from_flat(width=3, height=3, starts=[0, 0, 2, 0], goals=[2, 2, 0, 2])
     with pytest.raises(ValueError, match="another game"):
@@ -182,12 +182,12 @@ class _Logger:
         raise AssertionError(f"unexpected warning: {text}")
 
 
-def _tables(directory: Path):
+def _tables(directory: Path, **parameters):
     from liapq_ros.core.parameters import LEARNER, resolve_node_parameters
     from liapq_ros.nodes.learner_tables import LearnerTables
 
     values = resolve_node_parameters(LEARNER, {"width": 8, "height": 8, "starts": [0, 0, 7, 0],
-                                               "goals": [7, 4, 0, 4], "output_dir": str(directory)})
+                                               "goals": [7, 4, 0, 4], "output_dir": str(directory), **parameters})
     return LearnerTables(values, 0, 77, _Logger())
 
 
@@ -217,25 +217,30 @@ def test_a_background_checkpoint_is_the_tables_when_it_was_taken_and_a_failed_on
     tables.poll()
 
 
-def test_a_checkpoint_from_before_a_game_parameter_existed_resumes_with_its_default(tmp_path):
-    # The node meta of a checkpoint names the game parameters of its day; ``confidence`` came later.
+def test_a_checkpoint_from_before_a_game_parameter_existed_resumes_with_its_value_of_then(tmp_path):
+    # The node meta of a checkpoint names the game parameters of its day; ``confidence`` came
+    # later, with 0 (no widths) before it existed and 1 by default today.
     import json
     tables = _tables(tmp_path / "run")
-    _, learner = _trained(tmp_path / "reference")
+    _, learner = _trained(tmp_path / "reference", confidence=0.0)
     assert tables.save(learner, 4, False)
     arrays = dict(np.load(tables.path))
     meta = json.loads(arrays.pop("meta").tobytes())
-    del meta["node"]["game"]["confidence"]
+    del meta["node"]["game"]["confidence"], meta["config"]["confidence"]
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     np.savez(tables.path, **arrays)
-    twin = make_learner(_game(), LearnerConfig(robot_index=0, seed=1))
-    assert tables.resume(twin)["node"]["trial"] == 4
+    # a node of today's defaults: refused, naming the parameter and both values
+    with pytest.raises(ParameterError, match=r"resume: checkpoint .* confidence 0\.0 \(here 1\.0\)"):
+        tables.resume(make_learner(_game(), LearnerConfig(robot_index=0, seed=1)))
+    old_rule = _tables(tmp_path / "run", confidence=0.0)
+    twin = make_learner(_game(), LearnerConfig(robot_index=0, seed=1, confidence=0.0))
+    assert old_rule.resume(twin)["node"]["trial"] == 4
     assert twin.records.keys() == learner.records.keys()
     meta["node"]["game"]["confidence"] = 0.5            # another value than this node's: refused, named
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     np.savez(tables.path, **arrays)
-    with pytest.raises(ParameterError, match="resume: checkpoint .* another game"):
-        tables.resume(make_learner(_game(), LearnerConfig(robot_index=0, seed=1)))
+    with pytest.raises(ParameterError, match=r"resume: checkpoint .* another game: confidence 0\.5 \(here 0\.0\)"):
+        old_rule.resume(make_learner(_game(), LearnerConfig(robot_index=0, seed=1, confidence=0.0)))
 
 
 class _HangingTables:

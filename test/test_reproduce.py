@@ -89,8 +89,9 @@ def test_report_sections_and_claims(quick_out):
     for row in rows:
         verdict = re.search(r"\*\*([a-z ]+)\*\*", row).group(1)
         assert verdict in VERDICTS, row
-    confidence = text.split("### Confidence widths (`confidence: 0.5`, ε = 0.01, not the default)")[1].split("\n## ")[0]
-    assert "| pocket/liapq-eps0.01 |" in confidence and "| pocket/liapq-eps0.01-confidence0.5 |" in confidence
+    without = text.split("### Without the confidence widths (`confidence: 0`)")[1].split("\n## ")[0]
+    assert "| pocket/liapq-eps0.01 |" in without and "| pocket/liapq-eps0.01-no-widths |" in without
+    assert "| pocket/liapq-eps0.1 |" in without and "| pocket/liapq-eps0.1-no-widths |" in without
 
 
 @pytest.mark.ros
@@ -266,13 +267,18 @@ def test_plan_full_and_quick_shapes():
     assert {s.success_probability for s in only2 if s.group != "scale"} == {0.99}
     quick = quick_specs()
     assert len({s.seed for s in quick if s.group == "figures"}) == 3
-    # the confidence widths beside the default at eps = 0.01, on the two-robot scenarios
-    confident = [s for s in full if s.group == "coordination-confidence"]
-    assert len(confident) == 3 * 10 and {s.setting.split("/")[0] for s in confident} == {"corridor", "door", "pocket"}
-    assert {(s.confidence, s.epsilon, s.coordination) for s in confident} == {(0.5, 0.01, "team")}
-    assert "confidence" in confident[0].to_dict() and "confidence" not in figures[0].to_dict()   # older keys kept
-    quick_confident = [s.setting for s in quick if s.group == "coordination-confidence"]
-    assert quick_confident == ["pocket/liapq-eps0.01-confidence0.5"] * 2
+    # the default rule without its confidence widths beside the default, at both eps, on the two-robot scenarios
+    without = [s for s in full if s.group == "coordination-confidence"]
+    assert len(without) == 3 * 2 * 10 and {s.setting.split("/")[0] for s in without} == {"corridor", "door", "pocket"}
+    assert {(s.confidence, s.coordination) for s in without} == {(0.0, "team")}
+    assert {s.epsilon for s in without} == {0.1, 0.01}
+    liapq_figures = [s for s in figures if s.algorithm == "liapq"]
+    iapq_figures = [s for s in figures if s.algorithm == "iapq"]
+    # the widths are in the keys of the runs that read them; the runs before them keep their keys
+    assert liapq_figures[0].to_dict()["confidence"] == 1.0 and "confidence" not in iapq_figures[0].to_dict()
+    assert "confidence" not in without[0].to_dict()
+    quick_without = [s.setting for s in quick if s.group == "coordination-confidence"]
+    assert sorted(quick_without) == ["pocket/liapq-eps0.01-no-widths"] * 2 + ["pocket/liapq-eps0.1-no-widths"] * 2
 
 
 def test_the_cache_keeps_outcomes_of_this_engine_only(tmp_path, monkeypatch):

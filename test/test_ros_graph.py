@@ -74,10 +74,10 @@ def test_ros_graph_and_in_process_engine_give_the_same_run(default_ros_run, tmp_
             assert np.array_equal(ros_tables[key], local_tables[key]), (robot, key)
 
 
-def test_the_graph_runs_the_confidence_widths_as_the_engine_does(tmp_path, liapq):
-    # confidence > 0: the learners play the optimistic joint action and label with the widths;
-    # every learner computes both from what the world published, the same as in-process
-    args = set_args([*TINY_RUN, "confidence=0.5", "max_trials=1000", "deployment_episodes=0"])
+def test_the_graph_runs_the_rule_without_confidence_widths_as_the_engine_does(tmp_path, liapq):
+    # confidence 0 (the default labels with widths): every node gets it, and the learners then
+    # keep no reward moments; the graph's run is the in-process one
+    args = set_args([*TINY_RUN, "confidence=0", "max_trials=1000", "deployment_episodes=0"])
     ros = liapq("launch", "--json", "--out", str(tmp_path / "ros"), *args, timeout=300)
     assert ros.returncode == 0, graph_log_tail(ros.stderr)
     local = liapq("train", "--json", "--out", str(tmp_path / "local"), *args, timeout=300)
@@ -88,7 +88,7 @@ def test_the_graph_runs_the_confidence_widths_as_the_engine_does(tmp_path, liapq
     for robot in (0, 1):
         ros_tables = read_tables(tmp_path / "ros" / f"robot_{robot}_tables.npz")
         local_tables = read_tables(tmp_path / "local" / f"robot_{robot}_tables.npz")
-        assert {"reward_low", "reward_high"} <= ros_tables.keys() == local_tables.keys()
+        assert "reward_m2" not in ros_tables and ros_tables.keys() == local_tables.keys()
         for key in ros_tables:
             assert np.array_equal(ros_tables[key], local_tables[key]), (robot, key)
 

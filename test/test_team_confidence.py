@@ -1,13 +1,14 @@
 """
-The team's confidence widths (``confidence`` = kappa > 0, core/team_learner.py).
+The team's confidence widths (``confidence`` = kappa > 0, 1 by default, core/team_learner.py).
 
-A width by hand, the bounds it changes, the optimistic play while learning, the pocket run
-the default labels too early, tables on disk, the parameter's refusal.
+A width by hand, the bounds it changes, the play it leaves alone, the pocket run the rule
+without widths labels too early, tables on disk, the learners that ignore it.
 """
 
 from __future__ import annotations
 
 import math
+import statistics
 
 import numpy as np
 import pytest
@@ -34,31 +35,43 @@ def team(game: GridGame, **kwargs):
             for j in range(game.num_robots)]
 
 
-def test_a_width_by_hand_is_kappa_times_the_range_of_the_backups_over_root_n():
+def test_a_width_by_hand_is_kappa_times_the_standard_error_of_the_backups():
     game = door_game()
     s0 = game.start_state
     [learner, other] = team(game, confidence=0.5)
-    joint = game.encode_action([E, S])
+    joint, steady = game.encode_action([E, S]), game.encode_action([N, N])
     moved = game.encode_cells([game.cell_index((1, 0)), game.cell_index((2, 0))])
+    samples = ((-0.04, moved), (-0.04, moved), (-0.17, s0), (-0.04, moved))
     for learner_k in (learner, other):
-        for reward, nxt in ((-0.04, moved), (-0.04, moved), (-0.17, s0), (-0.04, moved)):
+        for reward, nxt in samples:
             learner_k.observe(s0, joint, reward, nxt)
+        for _ in range(50):
+            learner_k.observe(s0, steady, -0.04, s0)     # one outcome, seen 50 times
     record = learner.records[s0]
-    v_moved, v_s0 = learner.best_value(moved), learner.best_value(s0)
-    spread = (-0.04 - -0.17) + 0.9 * abs(v_moved - v_s0)
+    v = {moved: learner.best_value(moved), s0: learner.best_value(s0)}
+    sigma = statistics.stdev(r for r, _ in samples) + 0.9 * statistics.stdev(v[nxt] for _, nxt in samples)
     flat = np.ravel_multi_index(learner.split_action(joint), record.q.shape)
     widths = learner.confidence_widths(record)
-    assert widths[flat] == pytest.approx(0.5 * spread / math.sqrt(4), abs=1e-15)
-    assert np.count_nonzero(widths) == 1          # no width where nothing was observed
+    assert widths[flat] == pytest.approx(0.5 * sigma / math.sqrt(4), abs=1e-15)
+    assert widths[np.ravel_multi_index(learner.split_action(steady), record.q.shape)] == 0.0   # exactly
+    assert np.count_nonzero(widths) == 1          # no width where nothing (or one outcome) was observed
     # every learner computes the same widths (its own layout aside)
     other_flat = np.ravel_multi_index(other.split_action(joint), record.q.shape)
     assert other.confidence_widths(other.records[s0])[other_flat] == widths[flat]
 
 
+def test_one_sample_has_no_width():
+    game = door_game()
+    s0 = game.start_state
+    [learner] = team(game)[:1]
+    learner.observe(s0, game.encode_action([E, S]), -0.3, s0)
+    assert not learner.confidence_widths(learner.records[s0]).any()
+
+
 def test_the_widths_widen_the_bounds_and_kappa_zero_is_the_rule_without_them():
     game = door_game()
     s0 = game.start_state
-    plain, wide = team(game)[0], team(game, confidence=1.0)[0]
+    plain, wide = team(game, confidence=0.0)[0], team(game, confidence=1.0)[0]
     wait = game.encode_action([W, E])
     for learner in (plain, wide):
         learner.records[s0] = learner.empty_record(np.full(learner.initial_q(s0).shape, -5.0))
@@ -67,42 +80,37 @@ def test_the_widths_widen_the_bounds_and_kappa_zero_is_the_rule_without_them():
     upper_plain, lower_plain = plain.robot_bounds(s0)
     upper_wide, lower_wide = wide.robot_bounds(s0)
     assert np.array_equal(plain.q_values(s0), wide.q_values(s0))
+    assert plain.records[s0].reward_moments is None            # kappa 0 keeps no moments
     own, other = plain.split_action(wait)
     pr = plain.records[s0].new_successor_probability
     width = wide.confidence_widths(wide.records[s0])[own * plain.num_other_actions + other]
-    assert width == pytest.approx(1.0 * (0.26 + 0.0) / math.sqrt(20))
+    assert width == pytest.approx(statistics.stdev((-0.04, -0.3) * 10) / math.sqrt(20))
     # robot 0 plays W in the wait: its upper bound of W is raised by (1 - Pr) * width, its lower lowered
     assert upper_wide[0, W] == pytest.approx(upper_plain[0, W] + (1 - pr[0, W]) * width)
     assert lower_wide[0, W] == pytest.approx(lower_plain[0, W] - (1 - pr[0, W]) * width)
     assert np.all(upper_wide >= upper_plain) and np.all(lower_wide <= lower_plain)
 
 
-def test_while_learning_the_team_plays_the_optimistic_joint_action_and_deployed_the_greedy_one():
+def test_the_widths_only_test_the_team_acts_as_without_them():
     game = door_game()
     s0 = game.start_state
-    learners = team(game, confidence=1.0, exploration=0.0)
+    wide, plain = team(game, exploration=0.0), team(game, confidence=0.0, exploration=0.0)
     sampled, rare = game.encode_action([N, N]), game.encode_action([E, W])
-    for learner in learners:
-        q = np.full(learner.initial_q(s0).shape, -2.0)
-        learner.records[s0] = learner.empty_record(q)
-    for learner in learners:
-        for _ in range(100):
-            learner.observe(s0, sampled, -0.04, s0)     # many samples, one outcome: no width
-        for reward in (-0.04, -0.3):
-            learner.observe(s0, rare, reward, s0)       # two samples that disagree: a wide one
-    for learner in learners:
-        record = learner.records[s0]
-        record.q[learner.split_action(sampled)], record.q[learner.split_action(rare)] = -0.30, -0.35
-        record.utilities = record.choice = record.summary = record.greedy_successors = None   # values set by hand
-        q = learner.q_values(s0)
-        assert q[learner.split_action(sampled)] > q[learner.split_action(rare)]    # greedy: the sampled one
-        assert learner.conventional_action(s0) == sampled
+    for learners in (wide, plain):
+        for learner in learners:
+            learner.records[s0] = learner.empty_record(np.full(learner.initial_q(s0).shape, -2.0))
+            for _ in range(100):
+                learner.observe(s0, sampled, -0.04, s0)     # many samples, one outcome: no width
+            for reward in (-0.04, -0.3):
+                learner.observe(s0, rare, reward, s0)       # two samples that disagree: a wide one
+            record = learner.records[s0]
+            record.q[learner.split_action(sampled)], record.q[learner.split_action(rare)] = -0.30, -0.35
+            record.utilities = record.choice = record.summary = record.greedy_successors = None   # set by hand
+    for learner, twin in zip(wide, plain):
+        flat = np.ravel_multi_index(learner.split_action(rare), learner.records[s0].q.shape)
+        assert -0.35 + learner.confidence_widths(learner.records[s0])[flat] > -0.30   # rare: optimistically better
+        assert learner.act(s0) == twin.act(s0) == game.decode_action(sampled)[learner.robot]
         assert learner.play(s0) == game.decode_action(sampled)[learner.robot]
-        # learning: the rare one, whose value could be min(Q0, Q + width) > Q(sampled)
-        assert learner.act(s0) == game.decode_action(rare)[learner.robot]
-    plain = team(game, exploration=0.0)[0]
-    plain.records[s0] = plain.empty_record(learners[0].records[s0].q.copy())
-    assert plain.act(s0) == game.decode_action(sampled)[0]
 
 
 def pocket_run(confidence: float):
@@ -114,9 +122,9 @@ def pocket_run(confidence: float):
 
 def test_the_widths_keep_the_pocket_from_being_labeled_on_unlucky_samples():
     # docs/coordination.md: pocket, eps = 0.01, seed 1 halts 0.0115 below V* without widths (a
-    # better joint action's estimate made low by 3 collisions in 14 samples); with kappa 0.5 it
-    # learns on until its team is within eps, at about three times the iterations.
-    plain, wide = pocket_run(0.0), pocket_run(0.5)
+    # better joint action's estimate made low by 3 collisions in 14 samples); with the default
+    # widths (kappa 1) it learns on until its team is within eps.
+    plain, wide = pocket_run(0.0), pocket_run(LearnerConfig.confidence)
     assert plain.summary.halted and wide.summary.halted
     assert plain.summary.v_star_start - plain.summary.v_pi_start > 0.01
     assert wide.summary.v_star_start - wide.summary.v_pi_start <= 0.01
@@ -126,7 +134,7 @@ def test_the_widths_keep_the_pocket_from_being_labeled_on_unlucky_samples():
     assert first.solved == second.solved and first.records.keys() == second.records.keys()
 
 
-def test_confidence_tables_go_to_disk_and_back_with_their_reward_ranges(tmp_path):
+def test_confidence_tables_go_to_disk_and_back_with_their_reward_moments(tmp_path):
     game = config_game("pocket")
     config = RunConfig(game, tuple(LearnerConfig(j, seed=1, confidence=0.5) for j in range(2)),
                        world_seed=1, budget=Budget(max_trials=300), deployment_episodes=0)
@@ -135,8 +143,8 @@ def test_confidence_tables_go_to_disk_and_back_with_their_reward_ranges(tmp_path
     assert loaded.config.confidence == 0.5
     for state, record in original.records.items():
         twin = loaded.records[state]
-        assert np.array_equal(twin.reward_range[0], record.reward_range[0])
-        assert np.array_equal(twin.reward_range[1], record.reward_range[1])
+        assert np.array_equal(twin.reward_moments[0], record.reward_moments[0])
+        assert np.array_equal(twin.reward_moments[1], record.reward_moments[1])
         assert np.array_equal(loaded.confidence_widths(twin), original.confidence_widths(record))
         assert loaded.summary(state) == original.summary(state)
 
@@ -171,9 +179,20 @@ def test_the_widths_kept_on_a_record_follow_its_samples_and_its_successors_value
     assert np.array_equal(learner.confidence_widths(record), fresh(record))
 
 
-@pytest.mark.parametrize("changes", [dict(coordination="adaptive_play"), dict(algorithm="iapq")])
-def test_confidence_without_the_team_or_labeling_is_refused_with_its_name(changes):
+@pytest.mark.parametrize("changes", [dict(coordination="adaptive_play"), dict(algorithm="iapq"),
+                                     dict(algorithm="apq")])
+def test_learners_without_the_teams_labeling_ignore_confidence(changes):
+    game = door_game()
+    s0 = game.start_state
+    with_widths, without = (make_learner(game, LearnerConfig(0, confidence=kappa, **changes)) for kappa in (2.0, 0.0))
+    for learner in (with_widths, without):
+        for reward in (-0.04, -0.3) * 5:
+            learner.observe(s0, game.encode_action([E, W]), reward, s0)
+    assert with_widths.records[s0].reward_moments is None
+    assert np.array_equal(with_widths.q_values(s0), without.q_values(s0))
+
+
+def test_a_negative_confidence_is_refused_with_its_name():
     with pytest.raises(ParameterError) as error:
-        LearnerConfig(0, confidence=0.5, **changes).validate(2)
-    assert error.value.parameter == "confidence" and "coordination is team and algorithm liapq" in str(error.value)
-    LearnerConfig(0, confidence=0.0, **changes).validate(2)
+        LearnerConfig(0, confidence=-0.5).validate(2)
+    assert error.value.parameter == "confidence"

@@ -72,7 +72,7 @@ class LearnerConfig:
     labeling: str = "bellman"         # LIAPQ's Converged(s): bellman | bellman_q | paper (LABELINGS)
     coordination: str = "team"        # team | adaptive_play (the paper) (COORDINATIONS, core/team_learner.py)
     verification_value_check: bool = True   # also test the frozen team's returns against V_j(s0)
-    confidence: float = 0.0           # kappa of the team's confidence widths (0: off; core/team_learner.py)
+    confidence: float = 1.0           # kappa of the team's confidence widths, LIAPQ only (0: off; core/team_learner.py)
 
     def validate(self, num_robots: int) -> None:
         """
@@ -90,10 +90,6 @@ class LearnerConfig:
                 SPECS[name].coerce(getattr(self, name))
         if self.sample_size > self.memory:
             raise ParameterError("sample_size", f"must be at most memory={self.memory}, got {self.sample_size}")
-        if self.confidence > 0 and (self.coordination != "team" or self.algorithm != "liapq"):
-            raise ParameterError("confidence", f"must be 0 unless coordination is team and algorithm liapq (got "
-                                               f"{self.confidence:g} with coordination {self.coordination}, "
-                                               f"algorithm {self.algorithm})")
 
 
 @dataclass

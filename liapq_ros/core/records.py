@@ -23,7 +23,7 @@ class StateRecord:
 
     __slots__ = ("q", "updates", "total_updates", "history", "new_successor_probability", "transitions",
                  "reward_sums", "summary", "utilities", "greedy_successors", "choice",
-                 "robot_successors", "expected", "reward_range", "widths")
+                 "robot_successors", "expected", "reward_moments", "widths")
 
     def __init__(self, initial_q: np.ndarray, memory: int, team_size: int = 0):
         self.q = initial_q.copy()                                   # Q_j(s, a_j, a_-j)
@@ -47,8 +47,9 @@ class StateRecord:
         # LIAPQ's model: the expected values, cached with what they were computed from:
         # (total_updates, [(s', V(s')) of every non-terminal successor], {flat index: value})
         self.expected: "tuple[int, list[tuple[int, float]], dict[int, float]] | None" = None
-        # coordination = team with confidence > 0: (lowest, highest) reward seen after each (a_j, a_-j)
-        self.reward_range: "tuple[np.ndarray, np.ndarray] | None" = None
+        # coordination = team, LIAPQ with confidence > 0: the running mean and sum of squared deviations
+        # (Welford) of the rewards seen after each (a_j, a_-j)
+        self.reward_moments: "tuple[np.ndarray, np.ndarray] | None" = None
         # ... and the confidence widths, cached: (total_updates, [(s', V(s'))], widths)
         self.widths: "tuple[int, list[tuple[int, float]], np.ndarray] | None" = None
 

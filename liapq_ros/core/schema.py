@@ -168,12 +168,12 @@ SCHEMA: tuple[ParameterSpec, ...] = (
                   "plays its part of the joint action a shared convention picks: the lowest joint index among the "
                   "best) or adaptive_play (the paper: each learns its own reward and best-responds to its "
                   "adaptive-play beliefs)", choices=COORDINATIONS, **_GAME),
-    ParameterSpec("confidence", "double", 0.0, "kappa, coordination team with liapq: a width kappa * spread / "
-                  "sqrt(n) on every observed joint action's value (spread: its rewards' range plus gamma times its "
-                  "successors' value range, n its samples), added to the upper bounds of Definition 1 and taken from "
-                  "the chosen action's lower bound; while learning, the team also plays the convention's joint "
-                  "action over the optimistic values min(Q0, Q + width) when it does not explore; the same for "
-                  "every node (0: off)", minimum=0.0, maximum=10.0, **_GAME),
+    ParameterSpec("confidence", "double", 1.0, "kappa, LIAPQ with coordination team (other learners ignore it): "
+                  "a width kappa * sigma / sqrt(n) on every joint action's value seen at least twice (sigma: the "
+                  "sample standard deviation of its rewards plus gamma times that of its successors' values, n its "
+                  "samples), added to the upper bounds of Definition 1 and taken from the chosen action's lower "
+                  "bound, so that an estimate from a few unlucky samples is not certified; the same for every node "
+                  "(0: off, the rule without widths)", minimum=0.0, maximum=10.0, **_GAME),
     ParameterSpec("verification_value_check", "bool", True, "LIAPQ: a verification run also fails when this "
                   "robot's mean discounted return over the frozen verification trials is more than eps/2 (and 2 "
                   "standard errors) below its V_j(s0), after 20 of them (false: arriving is enough)", (LEARNER,)),
@@ -224,3 +224,6 @@ def specs_for(role: str) -> list[ParameterSpec]:
 
 #: The game's parameters: every node must have the same (checked at start-up).
 GAME_PARAMETERS = tuple(spec.name for spec in SCHEMA if spec.game)
+#: The value a parameter had before it existed, where that is not its default today: what a
+#: table file or checkpoint that does not name it was learned with.
+EARLIER_VALUES = {"coordination": "adaptive_play", "confidence": 0.0}

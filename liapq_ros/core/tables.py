@@ -26,6 +26,7 @@ import numpy as np
 from .errors import OutputWriteError
 from .game import NUM_ACTIONS
 from .learner import AdaptivePlayQLearner, LabeledAdaptivePlayQLearner, LearnerConfig
+from .schema import EARLIER_VALUES
 
 #: 2: transition counts and reward sums (the empirical model), solved_at.
 FORMAT_VERSION = 2
@@ -75,9 +76,9 @@ def learner_arrays(learner: AdaptivePlayQLearner, extra_meta: dict | None = None
         "transitions": np.array(transitions, dtype=np.int64).reshape(-1, 5),
         "reward_sums": reward_sums, "solved": solved, "solved_at": solved_at, "relaxation_q": learner.relaxation_q,
     }
-    if records and records[0].reward_range is not None:     # coordination team with confidence > 0
-        arrays["reward_low"] = np.array([record.reward_range[0] for record in records]).reshape(shape)
-        arrays["reward_high"] = np.array([record.reward_range[1] for record in records]).reshape(shape)
+    if records and records[0].reward_moments is not None:     # coordination team, LIAPQ with confidence > 0
+        arrays["reward_mean"] = np.array([record.reward_moments[0] for record in records]).reshape(shape)
+        arrays["reward_m2"] = np.array([record.reward_moments[1] for record in records]).reshape(shape)
     meta["sha256"] = arrays_digest(arrays)
     arrays["meta"] = np.frombuffer(json.dumps(meta, default=int).encode(), dtype=np.uint8)
     return arrays
@@ -156,11 +157,10 @@ def saved_config(meta: dict) -> LearnerConfig:
     """
     Return the :class:`LearnerConfig` a table file was saved with (``TypeError`` if it does not fit).
 
-    Files from before ``coordination`` existed were learned with the paper's adaptive play.
+    Files from before a parameter existed were learned with its value then
+    (``schema.EARLIER_VALUES``: the paper's adaptive play, no confidence widths).
     """
-    config = dict(meta["config"])
-    config.setdefault("coordination", "adaptive_play")
-    config.setdefault("confidence", 0.0)
+    config = {**EARLIER_VALUES, **meta["config"]}
     return LearnerConfig(**config)
 
 
@@ -184,7 +184,10 @@ def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
     except TypeError as exc:
         raise ValueError(f"{path}: the saved configuration does not fit this version ({exc})") from None
     if saved != learner.config:
-        raise ValueError(f"{path}: saved for {saved}, not for {learner.config}")
+        here = learner.config
+        differ = ", ".join(f"{name} {getattr(saved, name)!r} (here {getattr(here, name)!r})"
+                           for name in saved.__dataclass_fields__ if getattr(saved, name) != getattr(here, name))
+        raise ValueError(f"{path}: saved with other learner parameters: {differ}")
     expected_rows = learner._initial_rows.shape[1:]
     if (arrays["relaxation_q"].shape != learner.relaxation_q.shape or arrays["q"].shape[1:] != expected_rows
             or arrays["history"].shape[1:] != (learner.config.memory,)):
@@ -202,11 +205,13 @@ def restore_learner(learner: AdaptivePlayQLearner, path: str | Path) -> dict:
                 record.history.record(other)
         record.new_successor_probability[...] = arrays["new_successor_probability"][i]
         record.reward_sums[...] = arrays["reward_sums"][i]
-        if record.reward_range is not None:
-            if "reward_low" not in arrays:
-                raise ValueError(f"{path}: has no reward ranges (reward_low, reward_high), which confidence > 0 needs")
-            record.reward_range[0][...] = arrays["reward_low"][i]
-            record.reward_range[1][...] = arrays["reward_high"][i]
+        if record.reward_moments is not None:
+            if "reward_m2" not in arrays:
+                raise ValueError(f"{path}: has no reward moments (reward_mean, reward_m2), which confidence > 0 "
+                                 "needs (a file of a version before 2026-12-24's widths, or learned with "
+                                 "confidence 0)")
+            record.reward_moments[0][...] = arrays["reward_mean"][i]
+            record.reward_moments[1][...] = arrays["reward_m2"][i]
         learner.records[state] = record
     for i, own, nxt, other, count in arrays["transitions"].tolist():
         learner.records[int(states[i])].transitions[own].setdefault(nxt, {})[other] = count

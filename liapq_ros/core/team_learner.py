@@ -32,14 +32,14 @@ trials. For each robot k (every learner tests all of them):
   belief about the others left to threshold: ``delta`` is not used), in increasing order;
 * the Bellman test and the backups of ``labeling = bellman`` on the team's empirical model.
 
-With ``confidence`` = kappa > 0 (off by default) every observed joint action's value gets a width
-kappa * spread / sqrt(n), spread the range of its samples' backups (its rewards' range plus
-gamma times its successors' value range), n its samples: Definition 1's upper bounds use
-min(Q0, Q + width), the chosen action's lower bound Q - width, and while learning the team plays
-the convention's joint action over those optimistic values when it does not explore, so the
-samples go where the test needs them. Definition 1's bound covers the successors not seen
-yet; the width covers an estimate made from an unlucky sample of those that were
-(docs/coordination.md, the pocket's miss).
+With ``confidence`` = kappa > 0 (1 by default; 0 is the rule without it) every observed joint
+action's value gets a width kappa * sigma / sqrt(n), the standard error of the mean of its n
+samples' backups r + gamma V(s'), with sigma = sd(r) + gamma sd(V(s')) (sample standard
+deviations; an upper bound of the backups' by the triangle inequality; 0 with fewer than two
+samples): Definition 1's upper bounds use min(Q0, Q + width), the chosen action's lower bound
+Q - width. Definition 1's bound covers the successors not seen yet; the width covers an
+estimate made from an unlucky sample of those that were (docs/coordination.md, the pocket's
+miss). The widths only test: the team acts as without them.
 
 For every learner to compute the same floats, each computation is the same in every
 robot whatever its own index: the initial values sum the robots' relaxation values in
@@ -62,6 +62,10 @@ from .draws import draws_for
 from .game import NUM_ACTIONS, GridGame
 from .records import LabelingSummary, StateRecord, kept_for
 from .relaxation import relaxation_of
+
+
+def _value(sample: tuple[int, float]) -> float:
+    return sample[1]
 
 
 class TeamCoordination:
@@ -105,8 +109,9 @@ class TeamCoordination:
         #: per state, max of Q0 over the others' actions for every robot's every action (robots, 4)
         self._unlearned_highest: dict[int, np.ndarray] = {}
         self._team_size = n
-        #: kappa of the confidence widths (``confidence``; 0: off, every run as without it)
-        self._confidence = config.confidence
+        #: kappa of the confidence widths (``confidence``; LIAPQ's labeling alone reads them, so 0 for the
+        #: other algorithms; 0: off, every run as without it)
+        self._confidence = config.confidence if self.labeled else 0.0
 
     # -- the team's values -----------------------------------------------------------------
     def team_relaxation(self, state: int) -> np.ndarray:
@@ -206,7 +211,7 @@ class TeamCoordination:
     def empty_record(self, q: np.ndarray) -> StateRecord:
         record = StateRecord(q, self._memory, team_size=self._team_size)
         if self._confidence:
-            record.reward_range = (np.full(q.shape, math.inf), np.full(q.shape, -math.inf))
+            record.reward_moments = (np.zeros(q.shape), np.zeros(q.shape))
         return record
 
     def _restored(self) -> None:
@@ -252,35 +257,32 @@ class TeamCoordination:
             draws = self._draws = draws_for(self.rng)
         if draws.random() < self._exploration:
             return draws.integer(NUM_ACTIONS)
-        if self._confidence:
-            record = self.records.get(state)
-            if record is not None:
-                return self.optimistic_choice(state, record) // self.num_other_actions
         return self.greedy_action(state)
 
     def confidence_widths(self, record: StateRecord) -> np.ndarray:
         """
-        Return kappa * spread / sqrt(n) of every joint action (flat a_j * K + a_-j; 0 where none was observed).
+        Return kappa * sigma / sqrt(n) of every joint action (flat a_j * K + a_-j; 0 where seen fewer than twice).
 
-        spread = (highest - lowest reward seen after it) + gamma (highest - lowest V(s') of the
-        successors seen after it, V = 0 at the terminal state): the range of its samples'
-        backups r + gamma V(s'). A pure function of the record and the current values (minima and
-        maxima, the same in every learner whatever the order of its tables). Kept on the record
-        with the samples' count and the V(s') it came from, and reused while those are unchanged
-        (read-only: do not modify it).
+        sigma = sd(r) + gamma sd(V(s')) over the n samples of the joint action (sample standard
+        deviations, n - 1 in the denominator; V = 0 at the terminal state): at least the standard
+        deviation of its backups r + gamma V(s'). sd(r) comes from the rewards' running moments
+        (Welford's, in the order of the observations, the same in every learner), sd(V(s')) from
+        the counts of its successors and their current values with exactly rounded sums
+        (``math.fsum``), whatever the order of robot j's tables; a joint action whose successors
+        all have one value has sd(V(s')) = 0 exactly. Kept on the record with the samples' count
+        and the V(s') it came from, and reused while those are unchanged (read-only: do not
+        modify it).
         """
         best_value = self.best_value
         cached = record.widths
         if kept_for(cached, record.total_updates, best_value):
             return cached[2]
         widths = np.zeros(record.q.size)
-        low, high = record.reward_range
-        low, high = low.reshape(-1), high.reshape(-1)
+        reward_m2 = record.reward_moments[1].reshape(-1)
         updates = record.updates.reshape(-1)
-        terminal, width = self._terminal, self.num_other_actions
+        terminal, width, fsum, sqrt = self._terminal, self.num_other_actions, math.fsum, math.sqrt
         values: dict[int, float] = {}                  # V(s') of every non-terminal successor
-        value_low: dict[int, float] = {}
-        value_high: dict[int, float] = {}
+        samples: dict[int, list[tuple[int, float]]] = {}   # per joint action: (count, V(s')) of its successors
         for own, successors in enumerate(record.transitions):
             row = own * width
             for nxt, others in successors.items():
@@ -290,28 +292,26 @@ class TeamCoordination:
                     v = values.get(nxt)
                     if v is None:
                         v = values[nxt] = best_value(nxt)
-                for other in others:
+                for other, count in others.items():
                     key = row + other
-                    seen = value_low.get(key)
+                    seen = samples.get(key)
                     if seen is None:
-                        value_low[key] = value_high[key] = v
-                    elif v < seen:
-                        value_low[key] = v
-                    elif v > value_high[key]:
-                        value_high[key] = v
+                        samples[key] = [(count, v)]
+                    else:
+                        seen.append((count, v))
         kappa, gamma = self._confidence, self._discount
-        for key, lowest in value_low.items():
-            spread = (high.item(key) - low.item(key)) + gamma * (value_high[key] - lowest)
-            widths[key] = kappa * spread / math.sqrt(updates.item(key))
+        for key, seen in samples.items():
+            n = updates.item(key)
+            if n < 2:
+                continue
+            spread = sqrt(reward_m2.item(key) / (n - 1))
+            if len(seen) > 1 and min(seen, key=_value)[1] != max(seen, key=_value)[1]:
+                mean = fsum([count * v for count, v in seen]) / n
+                spread += gamma * sqrt(fsum([count * (v - mean) ** 2 for count, v in seen]) / (n - 1))
+            widths[key] = kappa * spread / sqrt(n)
         widths.flags.writeable = False
         record.widths = (record.total_updates, list(values.items()), widths)
         return widths
-
-    def optimistic_choice(self, state: int, record: StateRecord) -> int:
-        """Return the convention's joint action (flat index) over min(Q0, Q + width): ``confidence``'s play."""
-        q = record.q
-        optimistic = np.minimum(self._unlearned_entry(state)[0], q + self.confidence_widths(record).reshape(q.shape))
-        return self._choose(optimistic)
 
     def play(self, state: int) -> int:
         """Return a deployed robot's action: its part of the convention's joint action (no draw)."""
@@ -347,12 +347,13 @@ class TeamCoordination:
         self._update_choice(record, own, others, old, new)
         reward_sums = record.reward_sums
         reward_sums[own, others] = reward_sums.item(own, others) + reward
-        if self._confidence:
-            low, high = record.reward_range
-            if reward < low.item(own, others):
-                low[own, others] = reward
-            if reward > high.item(own, others):
-                high[own, others] = reward
+        if self._confidence:            # Welford's running mean and sum of squared deviations
+            mean, m2 = record.reward_moments
+            old_mean = mean.item(own, others)
+            deviation = reward - old_mean
+            new_mean = old_mean + deviation / (n + 1)
+            mean[own, others] = new_mean
+            m2[own, others] = m2.item(own, others) + deviation * (reward - new_mean)
         successors = record.transitions[own]
         seen = successors.get(next_state)
         if seen is None:

@@ -40,11 +40,13 @@ ABLATIONS = {name: {"liapq-eps0.1-bellman-only": {"labeling": RULES["default"]["
                     "liapq-eps0.1-adaptive-play": dict(RULES["default"], coordination="adaptive_play")}
              for name in ("corridor", "door")}
 
-#: The confidence widths (``confidence``, not the default) at eps = 0.01, where the default
-#: labeled a pocket seed on an unlucky sample of collisions (docs/coordination.md): these
-#: scenarios, with this kappa, beside the default's runs.
+#: The default rule without its confidence widths (``confidence: 0``, the default until
+#: 2026-12-24, which labeled a pocket seed on an unlucky sample of collisions at eps = 0.01,
+#: docs/coordination.md) on these scenarios at both eps, beside the default's runs: what the
+#: widths cost and what they buy. Settings ``<scenario>/liapq-eps<eps>`` + WITHOUT_WIDTHS.
 CONFIDENCE_SCENARIOS = ("corridor", "door", "pocket")
-CONFIDENCE = 0.5
+CONFIDENCE = 0.0
+WITHOUT_WIDTHS = "-no-widths"
 
 
 def rule_name(rule: str) -> str:

@@ -12,7 +12,7 @@ import math
 from typing import Sequence
 
 from .analysis import GOOD_REACH, SettingStats, median, quality_match
-from .coordination import ABLATIONS, CONFIDENCE, CONFIDENCE_SCENARIOS, RULES, config_game, variant_games
+from .coordination import ABLATIONS, CONFIDENCE_SCENARIOS, RULES, WITHOUT_WIDTHS, config_game, variant_games
 from .runs import RunOutcome, team_picture_name
 
 DEFAULT_RULE = RULES["default"]
@@ -219,19 +219,18 @@ def _confidence(groups: dict) -> list[str]:
     confident = {setting: st for (group, setting), st in groups.items() if group == "coordination-confidence"}
     if not confident:
         return []
-    L = [f"### Confidence widths (`confidence: {CONFIDENCE:g}`, ε = 0.01, not the default)", "",
-         f"The default rule with `confidence: {CONFIDENCE:g}`: a width κ · spread / √n on every observed joint "
-         "action's value in Definition 1's bounds, and the team playing the convention's joint action over the "
-         "optimistic values while it learns ([coordination.md](coordination.md#confidence-widths-confidence-"
-         "measured-not-the-default)), beside the default's runs from the tables above.", "",
+    L = ["### Without the confidence widths (`confidence: 0`)", "",
+         "The default rule without its confidence widths (the default until 2026-12-24): Definition 1's bounds "
+         "on the estimates alone, with no width κ · σ / √n for an estimate made from a few unlucky samples "
+         "([coordination.md](coordination.md#confidence-widths-the-default)), beside the default's runs from "
+         "the tables above: what the widths buy and what they cost.", "",
          TABLE_HEAD[0], TABLE_HEAD[1]]
     for name in CONFIDENCE_SCENARIOS:
-        default = groups.get(("coordination", f"{name}/liapq-eps0.01"))
-        if default is not None:
-            L.append(setting_row(f"{name}/liapq-eps0.01", default))
-        for setting, stats in sorted(confident.items()):
-            if setting.startswith(name + "/"):
-                L.append(setting_row(setting, stats))
+        for eps in ("0.1", "0.01"):
+            setting = f"{name}/liapq-eps{eps}"
+            rows = ((setting, groups.get(("coordination", setting))),
+                    (setting + WITHOUT_WIDTHS, confident.get(setting + WITHOUT_WIDTHS)))
+            L.extend(setting_row(label, stats) for label, stats in rows if stats is not None)
     L.append("")
     return L
 

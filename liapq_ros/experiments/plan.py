@@ -10,8 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from .coordination import (ABLATIONS, CONFIDENCE, CONFIDENCE_SCENARIOS, CONFIG_SCENARIOS, RULES, config_game,
-                           coordination_spec, rule_name, variant_games)
+from .coordination import (ABLATIONS, CONFIDENCE, CONFIDENCE_SCENARIOS, CONFIG_SCENARIOS, RULES, WITHOUT_WIDTHS,
+                           config_game, coordination_spec, rule_name, variant_games)
 from .runs import RunSpec, with_seed
 
 P_FIGURE = {"2": 0.99, "3": 0.8}
@@ -232,10 +232,11 @@ def coordination_runs(plan: Plan) -> list[RunSpec]:
                                          checkpoints_per_decade=0, **rule, **budget)
                 specs.extend(with_seed(spec, s) for s in plan.coordination_seeds)
         if name in CONFIDENCE_SCENARIOS:
-            spec = coordination_spec("coordination-confidence", f"{name}/liapq-eps0.01-confidence{CONFIDENCE:g}",
-                                     "liapq", game, epsilon=0.01, confidence=CONFIDENCE, checkpoints_per_decade=0,
-                                     **budget)
-            specs.extend(with_seed(spec, s) for s in plan.coordination_seeds)
+            for eps in EPSILONS:
+                spec = coordination_spec("coordination-confidence", f"{name}/{liapq_name(eps)}{WITHOUT_WIDTHS}",
+                                         "liapq", game, epsilon=eps, confidence=CONFIDENCE, checkpoints_per_decade=0,
+                                         **budget)
+                specs.extend(with_seed(spec, s) for s in plan.coordination_seeds)
     variants = {v.name: v.game for v in variant_games()}
     for name in plan.coordination_variants:
         for eps, rule in ((0.1, "default"), (0.01, "default"), (0.1, "paper")):

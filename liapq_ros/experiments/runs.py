@@ -90,6 +90,11 @@ class RunSpec:
     deployment_episodes: int = DEFAULT_DEPLOYMENT_EPISODES
     team_picture: bool = False        # draw the learned team (figures/teams/<key>.png beside data/)
 
+    def __post_init__(self):
+        if self.algorithm != "liapq" or self.coordination != "team":
+            # read by LIAPQ's team labeling alone: the other runs are those of before the widths
+            object.__setattr__(self, "confidence", 0.0)
+
     def game(self) -> GridGame:
         return GridGame(self.width, self.height, self.starts, self.goals, obstacles=frozenset(self.obstacles),
                         success_probability=self.success_probability, step_reward=self.step_reward,

@@ -12,7 +12,7 @@ from pathlib import Path
 from ..core.errors import OutputWriteError, ParameterError
 from ..core.learner import LabeledAdaptivePlayQLearner
 from ..core.parameters import game_signature
-from ..core.schema import GAME_PARAMETERS, SPECS
+from ..core.schema import EARLIER_VALUES, GAME_PARAMETERS, SPECS
 from ..core.results import check_output_dir, learner_table_path
 from ..core.tables import load_learner, remove_stale_temporaries, restore_learner, save_learner
 
@@ -93,10 +93,14 @@ class LearnerTables:
             raise ParameterError("resume", f"checkpoint {exc}") from None
         saved_game = meta.get("node", {}).get("game")
         if saved_game is not None:
-            # a game parameter added since the file was written had its default then
-            saved_game = {**{name: SPECS[name].default for name in GAME_PARAMETERS}, **saved_game}
-        if saved_game is not None and saved_game != json.loads(json.dumps(game_signature(self.values))):
-            raise ParameterError("resume", f"checkpoint {path} was saved for another game ({saved_game})")
+            # a game parameter added since the file was written had its value of then
+            saved_game = {**{name: EARLIER_VALUES.get(name, SPECS[name].default) for name in GAME_PARAMETERS},
+                          **saved_game}
+        here = json.loads(json.dumps(game_signature(self.values)))
+        if saved_game is not None and saved_game != here:
+            differ = ", ".join(f"{name} {saved_game.get(name)!r} (here {here[name]!r})" for name in here
+                               if saved_game.get(name) != here[name])
+            raise ParameterError("resume", f"checkpoint {path} was saved for another game: {differ}")
         self.logger.info(f"resumed from {path}: {learner.stats.trials} trials, {learner.stats.iterations} "
                          f"iterations, {learner.num_solved} solved states")
         # The other learners went on while this one was down: its labels are out of date.
