@@ -281,6 +281,16 @@ def test_plan_full_and_quick_shapes():
     assert sorted(quick_without) == ["pocket/liapq-eps0.01-no-widths"] * 2 + ["pocket/liapq-eps0.1-no-widths"] * 2
 
 
+def test_a_cached_spec_from_before_the_confidence_widths_reads_as_without_them():
+    import pickle
+
+    liapq = next(s for s in build_runs(make_plan(False, "all", 10)) if s.algorithm == "liapq" and
+                 s.coordination == "team")
+    assert liapq.confidence == LearnerConfig.confidence > 0
+    object.__delattr__(liapq, "confidence")         # as pickled before the field existed
+    assert pickle.loads(pickle.dumps(liapq)).confidence == 0.0
+
+
 def test_the_cache_keeps_outcomes_of_this_engine_only(tmp_path, monkeypatch):
     from liapq_ros import reproduce
 

@@ -95,6 +95,11 @@ class RunSpec:
             # read by LIAPQ's team labeling alone: the other runs are those of before the widths
             object.__setattr__(self, "confidence", 0.0)
 
+    def __setstate__(self, state: dict) -> None:
+        # a spec pickled (the reproduction's cache) before ``confidence`` existed had no widths,
+        # whatever its default is today
+        self.__dict__.update({"confidence": 0.0, **state})
+
     def game(self) -> GridGame:
         return GridGame(self.width, self.height, self.starts, self.goals, obstacles=frozenset(self.obstacles),
                         success_probability=self.success_probability, step_reward=self.step_reward,
