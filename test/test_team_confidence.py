@@ -1,8 +1,9 @@
 """
 The team's confidence widths (``confidence`` = kappa > 0, 1 by default, core/team_learner.py).
 
-A width by hand, the bounds it changes, the play it leaves alone, the pocket run the rule
-without widths labels too early, tables on disk, the learners that ignore it.
+A width by hand, the bounds it changes, the sample it asks for where it alone blocks the
+labeling, the pocket run the rule without widths labels too early, tables on disk, the
+learners that ignore it.
 """
 
 from __future__ import annotations
@@ -91,26 +92,54 @@ def test_the_widths_widen_the_bounds_and_kappa_zero_is_the_rule_without_them():
     assert np.all(upper_wide >= upper_plain) and np.all(lower_wide <= lower_plain)
 
 
-def test_the_widths_only_test_the_team_acts_as_without_them():
+def _width_blocked_team(game, confidence):
+    """Two learners in s0: (N, N) sampled 100 times with one outcome, (E, W) 20 times with two rewards."""
+    s0 = game.start_state
+    learners = team(game, confidence=confidence, exploration=0.0, epsilon=0.01, labeling="paper")
+    sampled, rare = game.encode_action([N, N]), game.encode_action([E, W])
+    for learner in learners:
+        learner.records[s0] = learner.empty_record(np.full(learner.initial_q(s0).shape, -2.0))
+        for _ in range(100):
+            learner.observe(s0, sampled, -0.04, s0)
+        for reward in (-0.04, -0.3) * 10:
+            learner.observe(s0, rare, reward, s0)
+        record = learner.records[s0]
+        record.q[learner.split_action(sampled)], record.q[learner.split_action(rare)] = -0.30, -0.31
+        record.new_successor_probability[...] = 0.0     # every successor seen: Definition 1 on Q alone
+        record.utilities = record.choice = record.summary = record.greedy_successors = None   # set by hand
+    return learners, sampled, rare
+
+
+def test_where_only_a_width_blocks_the_labeling_the_team_samples_what_blocks_it_once():
     game = door_game()
     s0 = game.start_state
-    wide, plain = team(game, exploration=0.0), team(game, confidence=0.0, exploration=0.0)
-    sampled, rare = game.encode_action([N, N]), game.encode_action([E, W])
-    for learners in (wide, plain):
-        for learner in learners:
-            learner.records[s0] = learner.empty_record(np.full(learner.initial_q(s0).shape, -2.0))
-            for _ in range(100):
-                learner.observe(s0, sampled, -0.04, s0)     # many samples, one outcome: no width
-            for reward in (-0.04, -0.3):
-                learner.observe(s0, rare, reward, s0)       # two samples that disagree: a wide one
-            record = learner.records[s0]
-            record.q[learner.split_action(sampled)], record.q[learner.split_action(rare)] = -0.30, -0.35
-            record.utilities = record.choice = record.summary = record.greedy_successors = None   # set by hand
+    wide, sampled, rare = _width_blocked_team(game, 1.0)
+    plain = _width_blocked_team(game, 0.0)[0]
+    # (E, W) is 0.01 below (N, N): within eps without widths; its width (sd 0.13 over sqrt(20)) blocks it
+    assert plain[0].summary(s0).converged and not wide[0].summary(s0).converged
     for learner, twin in zip(wide, plain):
+        assert not learner.check_solved(s0) and twin.check_solved(s0)
         flat = np.ravel_multi_index(learner.split_action(rare), learner.records[s0].q.shape)
-        assert -0.35 + learner.confidence_widths(learner.records[s0])[flat] > -0.30   # rare: optimistically better
-        assert learner.act(s0) == twin.act(s0) == game.decode_action(sampled)[learner.robot]
-        assert learner.play(s0) == game.decode_action(sampled)[learner.robot]
+        assert learner.records[s0].sample_next == flat and twin.records[s0].sample_next is None
+        # learning, the team plays the blocking joint action (every learner its part); deployed, the greedy one
+        assert learner.act(s0) == game.decode_action(rare)[learner.robot]
+        assert learner.play(s0) == twin.play(s0) == game.decode_action(sampled)[learner.robot]
+    for learner in wide:                                 # one sample: any observation here clears it
+        learner.observe(s0, rare, -0.3, s0)
+        assert learner.records[s0].sample_next is None
+        assert learner.act(s0) == game.decode_action(sampled)[learner.robot]
+
+
+def test_where_definition_1_fails_without_the_widths_too_the_team_plays_as_without_them():
+    game = door_game()
+    s0 = game.start_state
+    wide, sampled, _ = _width_blocked_team(game, 1.0)
+    for learner in wide:
+        learner.records[s0].new_successor_probability[...] = 0.5    # unseen successors: the paper's bound fails
+        learner.records[s0].summary = None
+        assert not learner.check_solved(s0)
+        assert learner.records[s0].sample_next is None
+        assert learner.act(s0) == game.decode_action(sampled)[learner.robot]
 
 
 def pocket_run(confidence: float):

@@ -642,6 +642,9 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
         converged = lower_best + eps / 2.0 >= upper_max - eps / 2.0
         return LabelingSummary(best, converged, successors)
 
+    def _unconverged(self, state: int) -> None:
+        """Take note that CheckSolved stopped at ``state`` (not converged); the team's widths do (here: nothing)."""
+
     def converged(self, state: int) -> bool:
         """Converged(s): Definition 1 (i), plus the Bellman-error test with ``labeling = bellman`` or ``bellman_q``."""
         if not self.summary(state).converged:
@@ -819,6 +822,7 @@ class LabeledAdaptivePlayQLearner(AdaptivePlayQLearner):
             closed.append(s)
             if not self.converged(s):
                 solved_flag = False
+                self._unconverged(s)
                 break
             for nxt in self.summary(s).successors:
                 if not (nxt in solved or nxt == terminal) and nxt not in in_search:

@@ -257,6 +257,10 @@ class TeamCoordination:
             draws = self._draws = draws_for(self.rng)
         if draws.random() < self._exploration:
             return draws.integer(NUM_ACTIONS)
+        if self._confidence:
+            record = self.records.get(state)
+            if record is not None and record.sample_next is not None:
+                return record.sample_next // self.num_other_actions
         return self.greedy_action(state)
 
     def confidence_widths(self, record: StateRecord) -> np.ndarray:
@@ -374,7 +378,7 @@ class TeamCoordination:
             else:
                 after.add(next_state)
                 pr[k, a] = keep * pr.item(k, a) + mu
-        record.summary = None
+        record.summary = record.sample_next = None
         cached = record.greedy_successors
         if cached is not None:          # kept while the choice and its successors are unchanged
             choice = record.choice
@@ -411,6 +415,43 @@ class TeamLabeling:
         upper = (1.0 - pr) * optimistic[groups].max(axis=2) + pr * highest_q0
         lower = known - (1.0 - pr) * widths.item(self._choice(record)) + pr * self.lowest_utility
         return upper, lower
+
+    def _unconverged(self, state: int) -> None:
+        """
+        Sample what blocks Definition 1 at ``state`` (CheckSolved stopped there) where a width alone does.
+
+        When the test passes without the widths and fails with them, the joint action with the
+        highest optimistic value min(Q0, Q + width) (lowest joint index among equals) among those
+        of the first robot k and action a_k whose upper bound fails the test is kept on the
+        record: the team plays it at its next step in ``state`` (when it does not explore), and
+        any observation there clears it. The width of a joint action the robots rarely play
+        together shrinks only with its samples; undirected exploration finds it slowly. Every
+        learner computes the same choice (its floats and the convention are the same in all).
+        """
+        record = self.records.get(state)
+        if not self._confidence or record is None:
+            return
+        upper, lower = self.robot_bounds(state)
+        flat = self._choice(record)
+        chosen = self._flat_robot_actions[flat]
+        eps = self._epsilon
+        pr = record.new_successor_probability
+        q = record.q.reshape(-1)
+        known = (1.0 - pr) * q[self._robot_group_indices].max(axis=2)
+        plain_upper = known + pr * self._unlearned_highest[state]       # robot_bounds kept it
+        plain_lower = known + pr * self.lowest_utility
+        if not all(plain_lower.item(k, a) + eps / 2.0 >= float(plain_upper[k].max()) - eps / 2.0
+                   for k, a in enumerate(chosen)):
+            return                              # not the widths: Definition 1's bound itself fails
+        optimistic = np.minimum(self._unlearned_entry(state)[0].reshape(-1), q + self.confidence_widths(record))
+        rank = self._convention_rank
+        for k, own in enumerate(chosen):
+            threshold = lower.item(k, own) + eps / 2.0
+            for a in range(NUM_ACTIONS):
+                if threshold < upper.item(k, a) - eps / 2.0:
+                    target = min(self._robot_groups[k][a], key=lambda f: (-optimistic.item(f), rank[f]))
+                    record.sample_next = None if target == flat else target
+                    return
 
     def action_bounds(self, state: int) -> tuple[np.ndarray, np.ndarray]:
         """Robot j's row of :meth:`robot_bounds`: (upper, lower) of its own actions."""
