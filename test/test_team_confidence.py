@@ -208,6 +208,29 @@ def test_the_widths_kept_on_a_record_follow_its_samples_and_its_successors_value
     assert np.array_equal(learner.confidence_widths(record), fresh(record))
 
 
+def test_a_kept_summary_follows_the_widths_it_was_computed_with():
+    # With widths, a state's labeling summary is kept while its record and the successors'
+    # values it read are unchanged: a moved V(s') must give what a fresh computation gives.
+    game = door_game()
+    s0 = game.start_state
+    [learner] = team(game, epsilon=0.01)[:1]
+    joint = game.encode_action([E, S])
+    moved = game.encode_cells([game.cell_index((1, 0)), game.cell_index((2, 0))])
+    for reward, nxt in ((-0.04, moved), (-0.17, s0), (-0.04, moved)):
+        learner.observe(s0, joint, reward, nxt)
+    first = learner.summary(s0)
+    assert learner.summary(s0) is first                             # kept: nothing changed
+    before = learner.confidence_widths(learner.records[s0])
+    for _ in range(3):
+        for every in range(game.num_joint_actions):
+            learner.observe(moved, every, -0.3, moved)      # V(moved) falls, s0's record unchanged
+    record = learner.records[s0]
+    assert not np.array_equal(learner.confidence_widths(record), before)
+    kept = learner.summary(s0)
+    record.summary = None
+    assert kept == learner.summary(s0) and kept is not first
+
+
 @pytest.mark.parametrize("changes", [dict(coordination="adaptive_play"), dict(algorithm="iapq"),
                                      dict(algorithm="apq")])
 def test_learners_without_the_teams_labeling_ignore_confidence(changes):

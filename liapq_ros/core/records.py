@@ -23,7 +23,8 @@ class StateRecord:
 
     __slots__ = ("q", "updates", "total_updates", "history", "new_successor_probability", "transitions",
                  "reward_sums", "summary", "utilities", "greedy_successors", "choice",
-                 "robot_successors", "expected", "reward_moments", "widths", "sample_next")
+                 "robot_successors", "expected", "reward_moments", "widths", "summary_widths",
+                 "sample_next")
 
     def __init__(self, initial_q: np.ndarray, memory: int, team_size: int = 0):
         self.q = initial_q.copy()                                   # Q_j(s, a_j, a_-j)
@@ -52,6 +53,7 @@ class StateRecord:
         self.reward_moments: "tuple[np.ndarray, np.ndarray] | None" = None
         # ... and the confidence widths, cached: (total_updates, [(s', V(s'))], widths)
         self.widths: "tuple[int, list[tuple[int, float]], np.ndarray] | None" = None
+        self.summary_widths: tuple | None = None        # the widths ``summary`` was computed with
         # ... and the joint action (flat index) the team samples at its next step here, set where the
         # labeling failed on a width alone (team_learner.TeamLabeling._unconverged), None otherwise
         self.sample_next: int | None = None

@@ -172,7 +172,8 @@ SCHEMA: tuple[ParameterSpec, ...] = (
                   "a width kappa * sigma / sqrt(n) on every joint action's value seen at least twice (sigma: the "
                   "sample standard deviation of its rewards plus gamma times that of its successors' values, n its "
                   "samples), added to the upper bounds of Definition 1 and taken from the chosen action's lower "
-                  "bound, so that an estimate from a few unlucky samples is not certified; the same for every node "
+                  "bound, so that an estimate from a few unlucky samples is not certified; where a width alone "
+                  "blocks the test, the team samples the joint action that blocks it once; the same for every node "
                   "(0: off, the rule without widths)", minimum=0.0, maximum=10.0, **_GAME),
     ParameterSpec("verification_value_check", "bool", True, "LIAPQ: a verification run also fails when this "
                   "robot's mean discounted return over the frozen verification trials is more than eps/2 (and 2 "

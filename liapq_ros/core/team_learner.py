@@ -39,7 +39,9 @@ deviations; an upper bound of the backups' by the triangle inequality; 0 with fe
 samples): Definition 1's upper bounds use min(Q0, Q + width), the chosen action's lower bound
 Q - width. Definition 1's bound covers the successors not seen yet; the width covers an
 estimate made from an unlucky sample of those that were (docs/coordination.md, the pocket's
-miss). The widths only test: the team acts as without them.
+miss). Where CheckSolved stops at a state whose test passes without the widths and fails
+with them, the team samples the joint action that blocks it once, at its next step there
+(when it does not explore); otherwise it acts as without widths.
 
 For every learner to compute the same floats, each computation is the same in every
 robot whatever its own index: the initial values sum the robots' relaxation values in
@@ -462,8 +464,13 @@ class TeamLabeling:
         record = self.records.get(state)
         if record is None:
             return self._compute_summary(state, None)
-        if self._confidence:        # the widths read the successors' values: nothing to keep
-            return self._compute_summary(state, record)
+        if self._confidence:        # kept while the widths it was computed with still hold
+            summary, widths = record.summary, record.widths
+            if (summary is None or widths is None or record.summary_widths is not widths
+                    or not kept_for(widths, record.total_updates, self.best_value)):
+                summary = record.summary = self._compute_summary(state, record)
+                record.summary_widths = record.widths
+            return summary
         summary = record.summary
         if summary is None:
             summary = record.summary = self._compute_summary(state, record)
