@@ -213,9 +213,11 @@ def coordination_runs(plan: Plan) -> list[RunSpec]:
         seeds = plan.coordination_seeds_large if game.num_robots > 2 and plan.coordination_seeds_large else \
             plan.coordination_seeds
         base = dict(checkpoints_per_decade=plan.checkpoints_per_decade)
-        # Three robots: 64 joint actions a state, each step costs more; smaller budgets.
+        # Three robots: 64 joint actions a state, each step costs more; IAPQ's fixed budget is smaller.
+        # LIAPQ keeps the whole cap: with the confidence widths the three-robot door at eps = 0.01
+        # halted after 1,549,450 iterations (seed 1), above half of it.
         trials = plan.coordination_iapq_trials if game.num_robots == 2 else plan.coordination_iapq_trials // 3
-        caps = dict(budget) if game.num_robots == 2 else dict(budget, max_iterations=budget["max_iterations"] // 2)
+        caps = dict(budget)
         runs = [("iapq", "iapq", dict(max_trials=trials)), ("iql", "iql", dict(max_trials=trials))]
         for eps in EPSILONS:
             for rule in ("default", "paper"):
