@@ -93,9 +93,52 @@ def ros_env(**extra) -> dict:
 
 
 def liapq(*args: str, timeout: float = 300, env: dict | None = None) -> subprocess.CompletedProcess:
-    """Run the ``liapq`` command (as ``python -m liapq_ros.cli``) and capture its output."""
-    return subprocess.run([sys.executable, "-m", "liapq_ros.cli", *args], capture_output=True, text=True,
-                          timeout=timeout, env=env or ros_env(), cwd=REPO)
+    """
+    Run the ``liapq`` command (as ``python -m liapq_ros.cli``) and capture its output.
+
+    A command still running after ``timeout`` is a hang to diagnose: every node process it
+    started prints its threads' stacks (SIGUSR1, nodes/exit_watchdog.py), then the command gets
+    SIGINT, and the failure shows every node's last lines (:func:`graph_log_tail`).
+    """
+    command = [sys.executable, "-m", "liapq_ros.cli", *args]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               env=env or ros_env(), cwd=REPO)
+    try:
+        out, err = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        nodes = _descendants(process.pid)
+        for pid in nodes:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGUSR1)
+        time.sleep(1.0)
+        process.send_signal(signal.SIGINT)
+        try:
+            out, err = process.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            out, err = process.communicate()
+        raise AssertionError(f"liapq {' '.join(args)} still running after {timeout:g} s (stacks asked of "
+                             f"{len(nodes)} processes, then SIGINT: status {process.returncode});\n"
+                             f"{graph_log_tail(err, lines=60)}\nstdout:\n{out[-2000:]}") from None
+    return subprocess.CompletedProcess(command, process.returncode, out, err)
+
+
+def _descendants(pid: int) -> list[int]:
+    """Return the processes below ``pid`` (from /proc; the launcher's nodes have sessions of their own)."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(parent, []).append(int(entry.name))
+    found, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.append(child)
+            todo.append(child)
+    return found
 
 
 def graph_log_tail(log: str, lines: int = 12) -> str:

@@ -443,3 +443,16 @@ def test_children_die_with_sigkilled_launcher(tmp_path):
         assert wait_gone(direct, timeout=3.0) == []
     finally:
         kill_leftovers(pids.values())
+
+
+def test_a_liapq_command_that_overstays_its_time_fails_with_every_nodes_stacks(tmp_path):
+    # The tests' ``liapq`` helper: a hung graph must say where each node is, not only time out.
+    from rosgraph_util import liapq as run_liapq
+
+    scenario = Path(__file__).resolve().parents[1] / "config" / "door_three_robots.yaml"    # minutes to its halt
+    with pytest.raises(AssertionError) as failure:
+        run_liapq("launch", "--params-file", str(scenario), "--set", "epsilon=0.01", "--out", str(tmp_path / "out"),
+                  timeout=10)
+    report = str(failure.value)
+    assert "still running after 10 s" in report and "then SIGINT" in report
+    assert re.search(r"\[robot_\d/learner\].*(Thread 0x|Current thread)", report), report[-3000:]
