@@ -107,20 +107,30 @@ def liapq(*args: str, timeout: float = 300, env: dict | None = None) -> subproce
         out, err = process.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         nodes = _descendants(process.pid)
-        for pid in nodes:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGUSR1)
-        time.sleep(1.0)
-        process.send_signal(signal.SIGINT)
-        try:
-            out, err = process.communicate(timeout=15)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            out, err = process.communicate()
+        out, err = _stacks_then_stop(process, nodes, grace=15)
         raise AssertionError(f"liapq {' '.join(args)} still running after {timeout:g} s (stacks asked of "
                              f"{len(nodes)} processes, then SIGINT: status {process.returncode});\n"
                              f"{graph_log_tail(err, lines=60)}\nstdout:\n{out[-2000:]}") from None
     return subprocess.CompletedProcess(command, process.returncode, out, err)
+
+
+def _stacks_then_stop(process: subprocess.Popen, stack_pids: list[int], grace: float) -> tuple[str, str]:
+    """
+    Stop a hung ``process`` after asking ``stack_pids`` for their stacks; return its (stdout, stderr).
+
+    SIGUSR1 to ``stack_pids`` (a node process prints every thread's stack, nodes/exit_watchdog.py),
+    then SIGINT to ``process``, SIGKILL after ``grace`` seconds.
+    """
+    for pid in stack_pids:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGUSR1)
+    time.sleep(1.0)
+    process.send_signal(signal.SIGINT)
+    try:
+        return process.communicate(timeout=grace)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        return process.communicate()
 
 
 def _descendants(pid: int) -> list[int]:
@@ -237,15 +247,7 @@ def run_timed(command: list[str], env: dict, timeout: float = 30) -> tuple[subpr
         out, err = process.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         # Say where it is and what it printed before it was stopped: a hang must be diagnosable
-        # (a node process prints every thread's stack on SIGUSR1, nodes/exit_watchdog.py).
-        process.send_signal(signal.SIGUSR1)
-        time.sleep(1.0)
-        process.send_signal(signal.SIGINT)
-        try:
-            out, err = process.communicate(timeout=5)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            out, err = process.communicate()
+        out, err = _stacks_then_stop(process, [process.pid], grace=5)
         raise AssertionError(f"{' '.join(command)} still running after {timeout:g} s (then SIGINT, status "
                              f"{process.returncode}); stdout:\n{out}\nstderr:\n{err}") from None
     elapsed = time.monotonic() - started
